@@ -1,0 +1,141 @@
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import pytest
+import torch
+import yaml
+
+from torchhdr.cli.main import main
+from torchhdr.io import read_exr, read_image, read_stack
+from torchhdr.pipeline import Pipeline
+
+
+@pytest.fixture(scope="module")
+def memorial(data_dir) -> pathlib.Path:
+    p = data_dir / "stacks" / "memorial"
+    if not p.is_dir():
+        pytest.skip(f"memorial stack missing at {p}")
+    return p
+
+
+def _small_stack(folder: pathlib.Path, seed: int = 0, size=(24, 32)) -> pathlib.Path:
+    from torchhdr.io import write_image
+    from torchhdr.testing import synthetic_stack
+
+    s = synthetic_stack(height=size[0], width=size[1], generator=torch.Generator().manual_seed(seed))
+    folder.mkdir(parents=True)
+    names = []
+    for n in range(s.images.shape[1]):
+        names.append(f"f{n}.png")
+        write_image(folder / names[-1], s.images[0, n], bits=8)
+    (folder / "stack.yaml").write_text(yaml.safe_dump({"images": names,
+                                                       "exposure_times": s.exposure[0].tolist()}))
+    return folder
+
+
+def test_run_on_memorial_writes_outputs_that_read_back(memorial, tmp_path):
+    out = tmp_path / "out"
+    rc = main(["run", "merge_debevec", str(memorial), "--out", str(out), "--quiet"])
+    assert rc == 0
+    assert {p.name for p in out.iterdir()} >= {"memorial.exr", "memorial.png", "resolved_config.yaml", "run.json"}
+    report = json.loads((out / "run.json").read_text())
+    assert report["stacks"][0]["status"] == "ok" and report["device"] == "cpu"
+    assert report["versions"]["torch"] == torch.__version__
+    # the EXR holds exactly the radiance the pipeline computes
+    stack = read_stack(memorial)
+    pipe = Pipeline.from_config(out / "resolved_config.yaml")
+    with torch.no_grad():
+        expect = pipe({"images": stack.images[None], "exposure": stack.exposure[None].float()})
+    got = read_exr(out / "memorial.exr")
+    torch.testing.assert_close(got, expect["radiance"][0].float(), rtol=0, atol=0)
+    png = read_image(out / "memorial.png")
+    assert png.shape == (3, 768, 512)
+    assert (png - expect["ldr"][0]).abs().max() <= 0.5 / 255 + 1e-6
+
+
+def test_run_reports_bad_stack_and_continues(tmp_path):
+    root = tmp_path / "stacks"
+    _small_stack(root / "a", 0)
+    _small_stack(root / "b", 1)
+    bad = root / "c_bad"
+    bad.mkdir()
+    (bad / "x.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    (bad / "y.png").write_bytes(b"not a png")
+    out = tmp_path / "out"
+    rc = main(["run", "merge_debevec", str(root), "--out", str(out), "--quiet"])
+    assert rc == 1
+    statuses = {s["name"]: s for s in json.loads((out / "run.json").read_text())["stacks"]}
+    assert statuses["a"]["status"] == "ok" and statuses["b"]["status"] == "ok"
+    assert statuses["a"]["batch_size"] == 2  # same-size stacks run batched
+    assert statuses["c_bad"]["status"] == "error" and "StackReadError" in statuses["c_bad"]["error"]
+    assert (out / "a.exr").exists() and (out / "b.png").exists() and not (out / "c_bad.exr").exists()
+
+
+def test_run_set_override_lands_in_resolved_config(tmp_path):
+    _small_stack(tmp_path / "s")
+    out = tmp_path / "out"
+    rc = main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(out), "--quiet",
+               "--set", "steps.0.args.smoothness=20.0"])
+    assert rc == 0
+    cfg = yaml.safe_load((out / "resolved_config.yaml").read_text())
+    assert cfg["steps"][0]["args"]["smoothness"] == 20.0
+
+
+def test_user_errors_exit_2_with_message(tmp_path, capsys):
+    _small_stack(tmp_path / "s")
+    assert main(["run", "no_such_config", str(tmp_path / "s"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such file and not a shipped pipeline" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("version: 1\ninputs: [images, exposure]\nsteps: [{op: merge.nope}]\noutputs: [radiance]\n")
+    assert main(["validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown op 'merge.nope'" in err and "merge.debevec" in err
+    assert main(["run", "merge_debevec", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(tmp_path / "o"),
+                     "--device", "cuda"]) == 2
+        assert "CUDA is not available" in capsys.readouterr().err
+
+
+def test_calibrate_writes_csv_and_plot(memorial, tmp_path):
+    csv, plot = tmp_path / "response.csv", tmp_path / "curve.png"
+    assert main(["calibrate", str(memorial), "--method", "debevec", "--out", str(csv), "--plot", str(plot)]) == 0
+    rows = [list(map(float, ln.split(","))) for ln in csv.read_text().splitlines()]
+    g = torch.tensor(rows)
+    assert g.shape == (256, 3)
+    assert torch.allclose(g[128], torch.ones(3), atol=0.05)  # scaled to 1 at mid-grey
+    assert (g[1:] >= g[:-1]).all()  # monotone
+    assert read_image(plot).shape[0] == 3
+
+
+def test_list_describe_validate(capsys):
+    assert main(["list-ops"]) == 0
+    out = capsys.readouterr().out
+    assert "calibration.debevec" in out and "tonemap.reinhard2002" in out
+    assert main(["describe", "merge.debevec"]) == 0
+    out = capsys.readouterr().out
+    assert "reads:   images, exposure, response" in out and "weights" in out
+    assert main(["validate", "merge_debevec", "--show"]) == 0
+    assert "calibration.debevec" in capsys.readouterr().out
+
+
+def test_demo_end_to_end(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--width", "96", "--height", "64"]) == 0
+    for name in ("demo_stack.exr", "demo_stack.png", "report.txt", "run.json", "resolved_config.yaml"):
+        assert (out / name).exists(), name
+    report = (out / "report.txt").read_text()
+    psnr = float(report.split("PSNR-mu of the radiance vs ground truth:")[1].split("dB")[0])
+    assert psnr > 30.0, report
+
+
+def test_console_script_runs(tmp_path):
+    exe = shutil.which("torchhdr") or str(pathlib.Path(sys.executable).with_name("torchhdr"))
+    res = subprocess.run([exe, "--version"], capture_output=True, text=True)
+    assert res.returncode == 0 and "torchhdr" in res.stdout

@@ -1,0 +1,88 @@
+"""Contract tests over the registry and every shipped config, so nothing rots."""
+
+from __future__ import annotations
+
+import inspect
+
+import pytest
+
+from torchhdr.core.errors import ConfigError, RegistryError
+from torchhdr.core.registry import HDROp
+from torchhdr.pipeline import Pipeline, build_op, get_op, list_ops, load_config
+from torchhdr.pipeline.config import CONFIG_DIR, shipped_configs
+
+OPS = list_ops()
+
+
+def test_registry_has_the_foundation_ops():
+    for name in ("calibration.debevec", "merge.debevec", "merge.linear", "tonemap.reinhard2002"):
+        assert name in OPS
+
+
+@pytest.mark.parametrize("name", OPS)
+def test_module_arguments_equal_function_keywords(name):
+    spec = get_op(name)
+    assert issubclass(spec.cls, HDROp)
+    assert spec.function is not None, f"{name} registers no functional form"
+    fn_kw = {
+        k: p.default
+        for k, p in inspect.signature(spec.function).parameters.items()
+        if p.kind == p.KEYWORD_ONLY
+    }
+    mod_args = spec.arguments()
+    assert set(mod_args) == set(fn_kw), f"{name}: module args {sorted(mod_args)} != function kwargs {sorted(fn_kw)}"
+    for k, default in mod_args.items():
+        assert default == fn_kw[k], f"{name}.{k}: module default {default!r} != function default {fn_kw[k]!r}"
+
+
+@pytest.mark.parametrize("name", OPS)
+def test_module_defaults_build_and_report_config(name):
+    spec = get_op(name)
+    op = build_op(name)
+    assert op.op_name == name
+    cfg = op.get_config()
+    assert set(cfg) == set(spec.arguments())
+    rebuilt = build_op(name, cfg)
+    assert rebuilt.get_config() == cfg
+    for k in cfg:
+        assert f"{k}=" in op.extra_repr()
+
+
+@pytest.mark.parametrize("name", OPS)
+def test_unknown_argument_lists_valid_ones(name):
+    spec = get_op(name)
+    with pytest.raises(ConfigError, match="unknown argument.*no_such_arg.*valid arguments"):
+        build_op(name, {"no_such_arg": 1})
+    assert spec.inputs and spec.outputs
+    assert spec.summary, f"{name} has no docstring summary"
+
+
+def test_unknown_op_lists_valid_ones():
+    with pytest.raises(RegistryError, match=r"unknown op 'merge.nope'; valid ops: .*merge.debevec"):
+        get_op("merge.nope")
+
+
+CONFIGS = sorted(shipped_configs().items())
+
+
+@pytest.mark.parametrize("name,path", CONFIGS, ids=[n for n, _ in CONFIGS])
+def test_shipped_config_builds_and_round_trips(name, path):
+    pipe = Pipeline.from_config(path)
+    again = Pipeline.from_config(pipe.to_config())
+    assert again.to_config() == pipe.to_config()
+    assert load_config(path)["outputs"] == pipe.outputs
+
+
+PRESETS = sorted(CONFIG_DIR.glob("ops/*/*.yaml"))
+
+
+@pytest.mark.parametrize("path", PRESETS, ids=[f"{p.parent.name}/{p.stem}" for p in PRESETS])
+def test_op_presets_build(path):
+    import yaml
+
+    preset = yaml.safe_load(path.read_text())
+    assert isinstance(preset, dict) and "op" in preset and "args" in preset, f"{path}: needs 'op' and 'args'"
+    assert preset["op"].split(".")[0] == path.parent.name
+    op = build_op(preset["op"], preset["args"])
+    for k, v in preset["args"].items():
+        assert op.get_config()[k] == v

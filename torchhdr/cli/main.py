@@ -1,0 +1,460 @@
+"""``torchhdr`` command: run, calibrate, list-ops, describe, validate, demo.
+
+Every error a user can cause (bad config, unreadable stack, missing exposure) is printed as one line
+``torchhdr: error: ...`` with exit status 2; in ``run`` a bad stack is reported and the others still run
+(exit status 1 when any stack failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from .. import __version__
+from ..core.errors import ConfigError, DeviceError, TorchHDRError
+
+EXIT_OK, EXIT_SOME_FAILED, EXIT_ERROR = 0, 1, 2
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# helpers
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError as exc:
+        raise DeviceError(f"--device: expected cpu, cuda, cuda:N or auto, got {name!r}") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise DeviceError(f"--device {name}: CUDA is not available on this machine (torch {torch.__version__})")
+    return dev
+
+
+def _versions() -> dict[str, str]:
+    out = {"torchhdr": __version__, "torch": torch.__version__, "python": platform.python_version()}
+    for mod in ("kornia", "numpy", "OpenEXR", "rawpy", "yaml"):
+        try:
+            m = __import__(mod)
+            out[mod] = str(getattr(m, "__version__", getattr(m, "VERSION", "?")))
+        except Exception:  # pragma: no cover - optional info only
+            out[mod] = "unavailable"
+    return out
+
+
+def _write_text_atomic(path: pathlib.Path, text: str) -> None:
+    from ..io import atomic_write
+
+    with atomic_write(path) as tmp:
+        pathlib.Path(tmp).write_text(text, encoding="utf-8")
+
+
+def _parse_exposures(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        vals = [float(eval_fraction(v)) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise ConfigError(f"--exposures: expected comma-separated seconds such as 1/30,1/8,0.5, got {text!r}") from exc
+    return vals
+
+
+def eval_fraction(text: str) -> float:
+    """``"1/30"`` -> 0.0333..., ``"0.5"`` -> 0.5."""
+    text = text.strip()
+    if "/" in text:
+        num, den = text.split("/", 1)
+        return float(num) / float(den)
+    return float(text)
+
+
+def _progress(iterable, total: int, desc: str, enabled: bool):
+    if not enabled:
+        return iterable
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return iterable
+    return tqdm(iterable, total=total, desc=desc, unit="stack", file=sys.stderr)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# run
+
+
+def run_stacks(
+    pipeline,
+    stack_paths: Sequence[pathlib.Path],
+    out_dir: pathlib.Path,
+    *,
+    device: torch.device,
+    exposures: list[float] | None = None,
+    batch_size: int = 4,
+    half: bool = False,
+    bits: int = 8,
+    progress: bool = True,
+    collect: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> list[dict[str, Any]]:
+    """Read each stack, run ``pipeline`` batched over stacks of equal size, write outputs. Returns statuses.
+
+    ``collect``, when given, receives every sample key of each stack (CPU tensors) by stack name.
+    """
+    from ..io import batch_stacks, read_stack, write_exr, write_image
+
+    pipeline = pipeline.to(device)
+    statuses: dict[str, dict[str, Any]] = {}
+    loaded = []
+    names_seen: dict[str, int] = {}
+    for path in stack_paths:
+        name = path.name
+        if name in names_seen:  # two stacks with the same folder name: keep outputs apart
+            names_seen[name] += 1
+            name = f"{name}_{names_seen[name]}"
+        else:
+            names_seen[name] = 0
+        st: dict[str, Any] = {"name": name, "path": str(path), "status": "pending"}
+        statuses[name] = st
+        t0 = time.perf_counter()
+        try:
+            stack = read_stack(path, exposures=exposures)
+            st["frames"] = len(stack.names)
+            st["size"] = list(stack.images.shape[-2:])
+            st["exposure_source"] = stack.metadata.get("source")
+            st["read_s"] = round(time.perf_counter() - t0, 4)
+            loaded.append((name, stack))
+        except TorchHDRError as exc:
+            st.update(status="error", error=f"{type(exc).__name__}: {exc}")
+
+    groups: dict[tuple, list] = {}
+    for name, stack in loaded:
+        groups.setdefault(tuple(stack.images.shape), []).append((name, stack))
+    batches = []
+    for members in groups.values():
+        for i in range(0, len(members), batch_size):
+            batches.append(members[i:i + batch_size])
+
+    def process(batch) -> None:
+        images, exposure = batch_stacks([s for _, s in batch])
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            out = pipeline({"images": images.to(device), "exposure": exposure.to(device, images.dtype)},
+                           return_all=collect is not None)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        elapsed = time.perf_counter() - t0
+        timings = [[n, round(t / len(batch), 4)] for n, t in pipeline.last_timings]
+        for b, (name, _) in enumerate(batch):
+            st = statuses[name]
+            written = []
+            if collect is not None:
+                collect[name] = {k: v[b].detach().cpu() for k, v in out.items() if isinstance(v, torch.Tensor)}
+            if "radiance" in pipeline.outputs:
+                p = out_dir / f"{name}.exr"
+                write_exr(p, out["radiance"][b].float().cpu(), half=half)
+                written.append(p.name)
+            if "ldr" in pipeline.outputs:
+                p = out_dir / f"{name}.png"
+                write_image(p, out["ldr"][b].float().cpu().clamp(0, 1), bits=bits)
+                written.append(p.name)
+            st.update(status="ok", outputs=written, seconds=round(elapsed / len(batch), 4), steps=timings,
+                      batch_size=len(batch))
+
+    for batch in _progress(batches, len(batches), "stacks", progress):
+        try:
+            process(batch)
+        except TorchHDRError as exc:
+            if len(batch) == 1:
+                statuses[batch[0][0]].update(status="error", error=f"{type(exc).__name__}: {exc}")
+                continue
+            for single in batch:  # find the culprit; the others still run
+                try:
+                    process([single])
+                except TorchHDRError as exc1:
+                    statuses[single[0]].update(status="error", error=f"{type(exc1).__name__}: {exc1}")
+    return list(statuses.values())
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from ..io import find_stacks
+    from ..pipeline import Pipeline, dump_config
+
+    device = _device(args.device)
+    pipe = Pipeline.from_config(args.config, args.set or [])
+    out_dir = pathlib.Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[pathlib.Path] = []
+    for inp in args.inputs:
+        paths.extend(find_stacks(pathlib.Path(inp)))
+    t0 = time.perf_counter()
+    started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    statuses = run_stacks(pipe, paths, out_dir, device=device, exposures=_parse_exposures(args.exposures),
+                          batch_size=args.batch_size, half=args.half, bits=args.bits,
+                          progress=not args.quiet)
+    _write_text_atomic(out_dir / "resolved_config.yaml", dump_config(pipe.to_config()))
+    report = {
+        "started": started,
+        "seconds": round(time.perf_counter() - t0, 4),
+        "config": str(args.config),
+        "overrides": list(args.set or []),
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "versions": _versions(),
+        "stacks": statuses,
+    }
+    _write_text_atomic(out_dir / "run.json", json.dumps(report, indent=2))
+    n_bad = sum(s["status"] != "ok" for s in statuses)
+    for s in statuses:
+        if s["status"] != "ok":
+            print(f"torchhdr: stack {s['name']} ({s['path']}) failed: {s.get('error')}", file=sys.stderr)
+    if not args.quiet:
+        print(f"{len(statuses) - n_bad}/{len(statuses)} stacks written to {out_dir}")
+    return EXIT_SOME_FAILED if n_bad else EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# calibrate
+
+CALIBRATION_METHODS = ("debevec",)
+
+
+def write_response_csv(path: pathlib.Path, response: torch.Tensor, delimiter: str = ",") -> None:
+    """Write a (C, L) linear inverse response as L rows x C columns (channel order as the images: R, G, B)."""
+    rows = response.detach().double().cpu().t().tolist()
+    text = "\n".join(delimiter.join(f"{v:.9g}" for v in row) for row in rows) + "\n"
+    _write_text_atomic(path, text)
+
+
+def plot_response(path: pathlib.Path, response: torch.Tensor, title: str = "") -> None:
+    """Draw the (C, L) inverse response curves (log10 of g over pixel value) into a PNG, one colour per channel."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    from ..io import atomic_write
+
+    g = response.detach().double().cpu().clamp_min(1e-12)
+    c, n_levels = g.shape
+    lg = torch.log10(g).numpy()
+    w, h, m = 640, 480, 60
+    img = Image.new("RGB", (w, h), "white")
+    d = ImageDraw.Draw(img)
+    lo, hi = float(np.floor(lg.min())), float(np.ceil(lg.max()))
+    if hi - lo < 1:
+        hi = lo + 1
+    d.rectangle([m, m // 2, w - m // 2, h - m], outline="black")
+    for k in range(int(lo), int(hi) + 1):
+        y = (h - m) - (k - lo) / (hi - lo) * (h - m - m // 2)
+        d.line([m - 4, y, m, y], fill="black")
+        d.text((4, y - 6), f"1e{k}", fill="black")
+    for t in range(0, 6):
+        x = m + t / 5 * (w - m - m // 2 - m)
+        d.line([x, h - m, x, h - m + 4], fill="black")
+        d.text((x - 8, h - m + 8), f"{t / 5:.1f}", fill="black")
+    d.text((w // 2 - 60, h - 24), "pixel value z", fill="black")
+    d.text((m, 8), title or "inverse response g(z) (log scale)", fill="black")
+    colours = ["red", "green", "blue"] if c == 3 else ["black"] * c
+    xs = m + np.linspace(0, 1, n_levels) * (w - m - m // 2 - m)
+    for ch in range(c):
+        ys = (h - m) - (lg[ch] - lo) / (hi - lo) * (h - m - m // 2)
+        d.line(list(zip(xs.tolist(), ys.tolist())), fill=colours[ch], width=2)
+    with atomic_write(path) as tmp:
+        img.save(tmp, format="PNG")
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from ..io import read_stack
+    from ..pipeline import build_op
+
+    device = _device(args.device)
+    opts: dict[str, Any] = {}
+    for text in args.set or []:
+        if "=" not in text:
+            raise ConfigError(f"--set {text!r}: expected ARG=VALUE, e.g. smoothness=20")
+        import yaml
+
+        k, v = text.split("=", 1)
+        opts[k.strip()] = yaml.safe_load(v)
+    op = build_op(f"calibration.{args.method}", opts, where=f"calibrate --method {args.method}").to(device)
+    stack = read_stack(pathlib.Path(args.stack), exposures=_parse_exposures(args.exposures))
+    images = stack.images.unsqueeze(0).to(device)
+    exposure = stack.exposure.unsqueeze(0).to(device, images.dtype)
+    with torch.no_grad():
+        response = op(images, exposure)[0]
+    # OpenCV's convention: linear inverse response scaled to 1 at mid-grey
+    from ..calibration.response import ResponseLUT
+
+    response = ResponseLUT(response.unsqueeze(0)).normalized(0.5).lut[0]
+    write_response_csv(pathlib.Path(args.out), response, delimiter=args.delimiter)
+    if args.plot:
+        plot_response(pathlib.Path(args.plot), response, title=f"{args.method}: {pathlib.Path(args.stack).name}")
+    print(f"wrote {args.out} ({response.shape[1]} rows x {response.shape[0]} columns)"
+          + (f" and {args.plot}" if args.plot else ""))
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# registry and config verbs
+
+
+def cmd_list_ops(args: argparse.Namespace) -> int:
+    from ..pipeline import get_op, list_ops
+
+    for name in list_ops():
+        spec = get_op(name)
+        print(f"{name:28s} {', '.join(spec.inputs):34s} -> {', '.join(spec.outputs):18s} {spec.summary}")
+    return EXIT_OK
+
+
+def cmd_describe(args: argparse.Namespace) -> int:
+    from ..pipeline import describe_op
+
+    print(describe_op(args.op))
+    return EXIT_OK
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from ..pipeline import Pipeline, dump_config
+
+    pipe = Pipeline.from_config(args.config, args.set or [])
+    print(f"{args.config}: OK ({len(pipe.steps)} steps: {' -> '.join(s.spec.name for s in pipe.steps)})")
+    if args.show:
+        print(dump_config(pipe.to_config()), end="")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# demo
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import yaml
+
+    from .. import metrics
+    from ..io import read_exr, write_image
+    from ..pipeline import Pipeline
+    from ..testing import synthetic_stack
+
+    device = _device(args.device)
+    out_dir = pathlib.Path(args.out)
+    stack_dir = out_dir / "demo_stack"
+    gen = torch.Generator().manual_seed(args.seed)
+    syn = synthetic_stack(batch=1, frames=3, height=args.height, width=args.width, stops=2.0,
+                          response="sigmoid", noise=(0.002, 0.001), bits=8, generator=gen)
+    names = []
+    for n in range(syn.images.shape[1]):
+        name = f"frame_{n}.png"
+        write_image(stack_dir / name, syn.images[0, n], bits=8)
+        names.append(name)
+    sidecar = {"images": names, "exposure_times": [float(t) for t in syn.exposure[0].tolist()], "reference": 1}
+    _write_text_atomic(stack_dir / "stack.yaml", yaml.safe_dump(sidecar, sort_keys=False))
+
+    pipe = Pipeline.from_config(args.config, args.set or [])
+    results: dict[str, dict[str, torch.Tensor]] = {}
+    st = run_stacks(pipe, [stack_dir], out_dir, device=device, progress=False, collect=results)[0]
+    if st["status"] != "ok":
+        raise TorchHDRError(f"demo pipeline failed: {st.get('error')}")
+    full = results[st["name"]]
+    radiance = read_exr(out_dir / f"{st['name']}.exr")[None]
+    truth = syn.radiance.float()
+    lines = [
+        f"torchhdr {__version__} demo ({_dt.datetime.now().isoformat(timespec='seconds')}, device {device})",
+        f"scene: synthetic {args.width}x{args.height}, 3 exposures 2 stops apart "
+        f"({', '.join(f'{t:.4g}' for t in syn.exposure[0].tolist())} s), sigmoid response, 8-bit, noise",
+        f"pipeline: {' -> '.join(s.spec.name for s in pipe.steps)}",
+        f"outputs: {', '.join(st['outputs'])} in {out_dir}",
+        f"time: {st['seconds']:.3f} s for the pipeline",
+        f"PSNR-mu of the radiance vs ground truth: {float(metrics.psnr_mu(radiance, truth)[0]):.2f} dB",
+        f"PSNR-L  of the radiance vs ground truth: {float(metrics.psnr_l(radiance, truth)[0]):.2f} dB",
+    ]
+    if "response" in full:
+        rmse = float(metrics.inverse_crf_rmse(full["response"][None].float(), syn.inverse_response.float())[0])
+        lines.append(f"inverse-CRF RMSE of the calibrated response: {rmse:.4f}")
+    report = "\n".join(lines) + "\n"
+    _write_text_atomic(out_dir / "report.txt", report)
+    print(report, end="")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="torchhdr", description="HDR reconstruction from exposure stacks (PyTorch).")
+    p.add_argument("--version", action="version", version=f"torchhdr {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run a pipeline config on stack folders")
+    r.add_argument("config", help="pipeline YAML file or shipped pipeline name (e.g. merge_debevec)")
+    r.add_argument("inputs", nargs="+", metavar="INPUT", help="a stack folder or a folder of stack folders")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override, e.g. steps.0.args.samples=100")
+    r.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (default cpu)")
+    r.add_argument("--exposures", help="comma-separated exposure times in seconds (if no stack.yaml / EXIF)")
+    r.add_argument("--batch-size", type=int, default=4, help="stacks of one size run together (default 4)")
+    r.add_argument("--half", action="store_true", help="write half-float EXR (default float32)")
+    r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth of the PNG display image")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("calibrate", help="recover the camera response of a stack")
+    c.add_argument("stack", help="stack folder")
+    c.add_argument("--method", choices=CALIBRATION_METHODS, default="debevec")
+    c.add_argument("--out", required=True, help="CSV file: L rows x C columns, g scaled to 1 at mid-grey")
+    c.add_argument("--plot", help="also draw the curves into this PNG")
+    c.add_argument("--set", action="append", metavar="ARG=VALUE", help="op argument, e.g. smoothness=20")
+    c.add_argument("--exposures", help="comma-separated exposure times in seconds")
+    c.add_argument("--delimiter", default=",", help="CSV delimiter (default ',')")
+    c.add_argument("--device", default="cpu")
+    c.set_defaults(func=cmd_calibrate)
+
+    lo = sub.add_parser("list-ops", help="list registered ops")
+    lo.set_defaults(func=cmd_list_ops)
+
+    d = sub.add_parser("describe", help="describe one op: keys, capabilities, arguments")
+    d.add_argument("op")
+    d.set_defaults(func=cmd_describe)
+
+    v = sub.add_parser("validate", help="check a pipeline config without running it")
+    v.add_argument("config")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE")
+    v.add_argument("--show", action="store_true", help="print the resolved config")
+    v.set_defaults(func=cmd_validate)
+
+    dm = sub.add_parser("demo", help="run the default pipeline on a built-in synthetic scene")
+    dm.add_argument("--out", default="torchhdr_demo", help="output folder (default ./torchhdr_demo)")
+    dm.add_argument("--config", default="merge_debevec", help="pipeline (default merge_debevec)")
+    dm.add_argument("--set", action="append", metavar="KEY=VALUE")
+    dm.add_argument("--width", type=int, default=384)
+    dm.add_argument("--height", type=int, default=256)
+    dm.add_argument("--seed", type=int, default=0)
+    dm.add_argument("--device", default="cpu")
+    dm.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except TorchHDRError as exc:
+        print(f"torchhdr: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:  # pragma: no cover
+        print("torchhdr: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,14 @@
+version: 1
+name: merge_debevec
+description: >-
+  Classic static-scene HDR: Debevec & Malik response calibration, log-domain Debevec merge,
+  Reinhard 2002 global tone mapping to an sRGB display image.
+inputs: [images, exposure]
+steps:
+  - op: calibration.debevec
+    args: {samples: 70, sampling: grid, smoothness: 10.0}
+  - op: merge.debevec
+    args: {weights: hat}
+  - op: tonemap.reinhard2002
+    args: {key: 0.18}
+outputs: [radiance, ldr]

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import pytest
 import torch
+
+# Tests use small tensors: one intra-op thread avoids oversubscription on shared 2-core machines (where two
+# threads were measured ~40x slower). Override with TORCHHDR_TEST_THREADS.
+torch.set_num_threads(int(os.environ.get("TORCHHDR_TEST_THREADS", "1")))
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"

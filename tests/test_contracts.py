@@ -86,3 +86,11 @@ def test_op_presets_build(path):
     op = build_op(preset["op"], preset["args"])
     for k, v in preset["args"].items():
         assert op.get_config()[k] == v
+
+
+def test_every_op_is_in_the_readme_table():
+    import pathlib
+
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    for name in OPS:
+        assert f"| `{name}` |" in readme, f"{name} missing from README's op table"

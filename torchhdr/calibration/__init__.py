@@ -1,0 +1,30 @@
+"""Camera response calibration: response LUTs, pixel sampling, Debevec & Malik (1997)."""
+
+from .debevec import (
+    CalibrateDebevec,
+    calibrate_debevec,
+    debevec_level_weights,
+    finalize_log_response,
+    isotonic_increasing,
+    solve_debevec,
+)
+from .response import ResponseLUT, apply_response, identity_response, invert_response
+from .sampling import gather_samples, grid_points, sample_grid, sample_histogram, sample_random
+
+__all__ = [
+    "ResponseLUT",
+    "apply_response",
+    "invert_response",
+    "identity_response",
+    "grid_points",
+    "sample_grid",
+    "sample_random",
+    "gather_samples",
+    "sample_histogram",
+    "debevec_level_weights",
+    "solve_debevec",
+    "finalize_log_response",
+    "isotonic_increasing",
+    "calibrate_debevec",
+    "CalibrateDebevec",
+]

@@ -185,9 +185,32 @@ def run_stacks(
     return list(statuses.values())
 
 
+def write_run_report(out_dir: pathlib.Path, pipe, statuses: list[dict[str, Any]], *, config: str,
+                     overrides: list[str], device: torch.device, started: str, seconds: float) -> None:
+    """Write ``resolved_config.yaml`` (the exact pipeline) and ``run.json`` (versions, device, per-stack status)."""
+    from ..pipeline import dump_config
+
+    _write_text_atomic(out_dir / "resolved_config.yaml", dump_config(pipe.to_config()))
+    report = {
+        "started": started,
+        "seconds": round(seconds, 4),
+        "config": config,
+        "overrides": overrides,
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "versions": _versions(),
+        "stacks": statuses,
+    }
+    _write_text_atomic(out_dir / "run.json", json.dumps(report, indent=2))
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from ..io import find_stacks
-    from ..pipeline import Pipeline, dump_config
+    from ..pipeline import Pipeline
 
     device = _device(args.device)
     pipe = Pipeline.from_config(args.config, args.set or [])
@@ -197,22 +220,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     for inp in args.inputs:
         paths.extend(find_stacks(pathlib.Path(inp)))
     t0 = time.perf_counter()
-    started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    started = _now()
     statuses = run_stacks(pipe, paths, out_dir, device=device, exposures=_parse_exposures(args.exposures),
                           batch_size=args.batch_size, half=args.half, bits=args.bits,
                           progress=not args.quiet)
-    _write_text_atomic(out_dir / "resolved_config.yaml", dump_config(pipe.to_config()))
-    report = {
-        "started": started,
-        "seconds": round(time.perf_counter() - t0, 4),
-        "config": str(args.config),
-        "overrides": list(args.set or []),
-        "device": str(device),
-        "threads": torch.get_num_threads(),
-        "versions": _versions(),
-        "stacks": statuses,
-    }
-    _write_text_atomic(out_dir / "run.json", json.dumps(report, indent=2))
+    write_run_report(out_dir, pipe, statuses, config=str(args.config), overrides=list(args.set or []),
+                     device=device, started=started, seconds=time.perf_counter() - t0)
     n_bad = sum(s["status"] != "ok" for s in statuses)
     for s in statuses:
         if s["status"] != "ok":
@@ -360,7 +373,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     pipe = Pipeline.from_config(args.config, args.set or [])
     results: dict[str, dict[str, torch.Tensor]] = {}
+    started, t0 = _now(), time.perf_counter()
     st = run_stacks(pipe, [stack_dir], out_dir, device=device, progress=False, collect=results)[0]
+    write_run_report(out_dir, pipe, [st], config=str(args.config), overrides=list(args.set or []), device=device,
+                     started=started, seconds=time.perf_counter() - t0)
     if st["status"] != "ok":
         raise TorchHDRError(f"demo pipeline failed: {st.get('error')}")
     full = results[st["name"]]

@@ -1,0 +1,767 @@
+#!/usr/bin/env python
+"""Time torchhdr against OpenCV and colour-hdri on the same inputs, in the same run (DESIGN.md section 8).
+
+Usage::
+
+    python scripts/benchmark.py [--sizes 1024x768,4000x3000] [--frames 3] [--repeats 5] [--threads 2]
+                                [--quick] [--json out.json] [--ops calibrate_merge,merge,tonemap,batch]
+
+What is timed (medians of ``--repeats`` runs after one warm-up run; a call slower than ``--single-run-above``
+seconds is timed once and marked "single run"):
+
+* ``calibrate_merge``: torchhdr ``calibrate_debevec(samples=70, sampling="grid")`` + ``merge_debevec`` vs OpenCV
+  ``CalibrateDebevec`` (70 grid samples, its defaults) + ``MergeDebevec`` vs colour-hdri
+  ``camera_response_functions_Debevec1997`` (its defaults: Grossberg 2003 histogram sampling, 1000 samples) +
+  ``image_stack_to_HDRI``.
+* ``merge``: the three mergers given the same (true) inverse response.
+* ``tonemap``: torchhdr ``tonemap_reinhard2002`` (Reinhard et al. 2002, global photographic operator, sRGB encoded)
+  vs OpenCV ``TonemapReinhard`` (Reinhard & Devlin 2005 photoreceptor operator, gamma 2.2) vs colour-hdri
+  ``tonemapping_operator_Reinhard2004`` (Reinhard & Devlin, linear output) -- different operator variants of similar
+  cost (one pass of per-pixel arithmetic plus global statistics), noted in the table.
+* ``batch``: calibrate + merge + tonemap for B=1 and B=4 stacks; the target is time(B=4) / time(B=1) <= 3. The
+  baselines have no batch axis: they process the stacks one after the other.
+
+Each side gets its inputs prepared beforehand in its natural format, so conversion costs are not counted: torch
+float32 ``(B, N, C, H, W)`` RGB tensors in [0, 1] for torchhdr, lists of uint8 BGR ``(H, W, 3)`` arrays and float32
+times for OpenCV, float64 RGB arrays in [0, 1] for colour-hdri (whose ``ImageStack`` is rebuilt, untimed, before
+every call, because ``image_stack_to_HDRI`` clears the image data it consumes). torchhdr runs under
+``torch.inference_mode()``.
+
+Threads: ``--threads`` goes to ``torch.set_num_threads`` and ``cv2.setNumThreads``; numpy's BLAS (colour-hdri's
+least squares) gets ``--blas-threads`` (default: ``--threads``) through the environment, set before numpy loads.
+A "parallel probe" times a tiny torch op with 1 and ``--threads`` threads at the start and the end: on a machine
+shared with other busy processes a multi-threaded op can wait a whole scheduler slice for its second thread, and a
+large gap there means the table measures contention rather than code.
+
+``--quick`` (a smoke test, seconds): 256x192, one repeat, B=4 at 256x192, one BLAS thread and 100 colour-hdri
+calibration samples; its numbers mean nothing.
+
+The inputs are built here, deterministically from ``--seed``: a smooth multi-octave log-radiance scene with fine
+texture and colour variation spanning 12 stops, exposed N times 2 stops apart, passed through a gamma 1/2.2 camera
+curve with a little noise (0.5 code values) and quantised to 8 bits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def _early_threads(argv: list[str]) -> int:
+    """Read --threads / --blas-threads before numpy / torch / cv2 are imported, so that the BLAS and OpenMP
+    pools (used by numpy, hence colour-hdri) get their thread count."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--threads", type=int, default=2)
+    pre.add_argument("--blas-threads", type=int, default=None)
+    pre.add_argument("--quick", action="store_true")
+    ns, _ = pre.parse_known_args(argv)
+    n = ns.blas_threads if ns.blas_threads is not None else (1 if ns.quick else ns.threads)
+    n = max(1, n)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+        os.environ[var] = str(n)
+    return n
+
+
+# only when run as a script: importing this module (tests) must not change the importer's environment
+_THREADS = _early_threads(sys.argv[1:]) if __name__ == "__main__" else None
+
+import datetime  # noqa: E402
+import gc  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+import warnings  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from typing import Any, Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+try:  # baselines are optional: their columns read "n/a" when a package is missing
+    import cv2  # noqa: E402
+except Exception:  # pragma: no cover - depends on the environment
+    cv2 = None
+
+try:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import colour_hdri  # noqa: E402
+except Exception:  # pragma: no cover
+    colour_hdri = None
+
+LIBS = ("torchhdr", "opencv", "colour_hdri")
+GAMMA = 2.2  # synthetic camera: z = (E t)^(1 / GAMMA)
+STOP_SPACING = 2.0  # stops between consecutive frames
+SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
+DEFAULT_SIZES = "1024x768,4000x3000"
+QUICK_SIZES = "256x192"
+ALL_OPS = ("calibrate_merge", "merge", "tonemap", "batch")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# inputs
+
+
+@dataclass
+class Scene:
+    """One set of inputs in every library's natural format (built before any timing)."""
+
+    width: int
+    height: int
+    batch: int
+    frames: int
+    times: np.ndarray  # (N,) float64 seconds
+    radiance: np.ndarray  # (B, H, W, 3) float32 RGB, ground truth
+    # torchhdr
+    t_images: torch.Tensor  # (B, N, 3, H, W) float32 in [0, 1]
+    t_exposure: torch.Tensor  # (B, N) float32
+    t_radiance: torch.Tensor  # (B, 3, H, W) float32
+    # OpenCV
+    cv_stacks: list[list[np.ndarray]]  # B x N uint8 BGR (H, W, 3)
+    cv_times: np.ndarray  # (N,) float32
+    cv_radiance: list[np.ndarray]  # B x float32 BGR (H, W, 3)
+    # colour-hdri
+    co_stacks: list[list[np.ndarray]]  # B x N float64 RGB (H, W, 3) in [0, 1]
+    co_radiance: list[np.ndarray]  # B x float64 RGB (H, W, 3)
+    # the true inverse response, shared by every merger in the "merge" op
+    lut: np.ndarray = field(default_factory=lambda: true_lut())  # (256,) float64
+
+
+def true_lut(levels: int = 256) -> np.ndarray:
+    """Inverse of the synthetic camera curve, floored at half a code value so that log(g) stays finite
+    (OpenCV's MergeDebevec takes log(response) and multiplies it by a zero weight at z = 0)."""
+    z = np.linspace(0.0, 1.0, levels)
+    return np.maximum(z, 0.5 / (levels - 1)) ** GAMMA
+
+
+def build_scene(width: int, height: int, *, batch: int, frames: int, seed: int) -> Scene:
+    """Deterministic synthetic exposure stacks with known radiance (see the module docstring)."""
+    g = torch.Generator().manual_seed(seed)
+    h, w = height, width
+    log2r = torch.zeros(batch, 1, h, w, dtype=torch.float32)
+    aspect = w / h
+    for cells, amp in ((3, 1.0), (12, 0.5), (48, 0.25)):
+        coarse = torch.randn(batch, 1, cells, max(2, round(cells * aspect)), generator=g)
+        log2r += amp * F.interpolate(coarse, size=(h, w), mode="bicubic", align_corners=False)
+    log2r += 0.08 * torch.randn(batch, 1, h, w, generator=g)
+    lo = log2r.amin(dim=(1, 2, 3), keepdim=True)
+    hi = log2r.amax(dim=(1, 2, 3), keepdim=True)
+    log2r = (log2r - lo) / (hi - lo) * SCENE_STOPS - SCENE_STOPS / 2  # [-6, 6] stops around mid grey
+    chroma = F.interpolate(torch.rand(batch, 3, 4, 4, generator=g), size=(h, w), mode="bilinear",
+                           align_corners=False)
+    chroma = 0.6 + 0.8 * chroma  # per-channel tint in [0.6, 1.4]
+    t_mid = 1.0 / 30.0
+    times = t_mid * 2.0 ** (STOP_SPACING * (np.arange(frames) - (frames - 1) / 2))
+    radiance = (0.18 / t_mid) * torch.exp2(log2r) * chroma  # (B, 3, H, W): E * t_mid = 0.18 at 0 stops
+    del log2r, chroma
+    z8 = torch.empty(batch, frames, 3, h, w, dtype=torch.uint8)
+    for n, t in enumerate(times):
+        z = (radiance * float(t)).clamp_(0.0, 1.0).pow_(1.0 / GAMMA)
+        z += (0.5 / 255.0) * torch.randn(z.shape, generator=g)
+        z8[:, n] = z.mul_(255.0).round_().clamp_(0, 255).to(torch.uint8)
+        del z
+
+    t_images = z8.to(torch.float32).div_(255.0)
+    t_exposure = torch.as_tensor(times, dtype=torch.float32).expand(batch, frames).contiguous()
+    rad_hwc = radiance.permute(0, 2, 3, 1).contiguous().numpy()  # (B, H, W, 3) RGB float32
+    z_hwc = z8.permute(0, 1, 3, 4, 2).numpy()  # (B, N, H, W, 3) RGB uint8 (view)
+    cv_stacks = [[np.ascontiguousarray(z_hwc[b, n, ..., ::-1]) for n in range(frames)] for b in range(batch)]
+    co_stacks = [[z_hwc[b, n].astype(np.float64) / 255.0 for n in range(frames)] for b in range(batch)]
+    return Scene(
+        width=w, height=h, batch=batch, frames=frames, times=times, radiance=rad_hwc,
+        t_images=t_images, t_exposure=t_exposure, t_radiance=radiance.contiguous(),
+        cv_stacks=cv_stacks, cv_times=times.astype(np.float32),
+        cv_radiance=[np.ascontiguousarray(rad_hwc[b, ..., ::-1]) for b in range(batch)],
+        co_stacks=co_stacks, co_radiance=[rad_hwc[b].astype(np.float64) for b in range(batch)],
+    )
+
+
+def colour_stack(images: list[np.ndarray], times: np.ndarray):
+    """An in-memory colour_hdri.ImageStack (f/1, ISO 100, so that 1 / average_luminance = exposure time)."""
+    stack = colour_hdri.ImageStack()
+    for img, t in zip(images, times):
+        meta = colour_hdri.Metadata(f_number=1.0, exposure_time=float(t), iso=100.0)
+        stack.append(colour_hdri.Image(data=img, metadata=meta))
+    return stack
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the operations, one closure per library: each returns (setup, call); setup runs untimed before every call
+
+
+def _torch_op(name: str):
+    """Import one torchhdr op lazily (so that one missing op does not hide the others)."""
+    import importlib
+
+    area = {"calibrate_debevec": "calibration", "merge_debevec": "merge", "tonemap_reinhard2002": "tonemap"}[name]
+    return getattr(importlib.import_module(f"torchhdr.{area}"), name)
+
+
+def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, Any]:
+    """For each library: ``(setup, call)`` or a string saying why it is not available."""
+    calls: dict[str, Any] = {}
+    nothing = lambda: None  # noqa: E731
+
+    # ---- torchhdr
+    needs = {"calibrate_merge": ("calibrate_debevec", "merge_debevec"), "merge": ("merge_debevec",),
+             "tonemap": ("tonemap_reinhard2002",),
+             "pipeline": ("calibrate_debevec", "merge_debevec", "tonemap_reinhard2002")}[op]
+    try:
+        fns = {name: _torch_op(name) for name in needs}
+    except Exception as exc:  # the ops may be missing while the library is being written
+        calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
+    else:
+        calibrate_debevec = fns.get("calibrate_debevec")
+        merge_debevec = fns.get("merge_debevec")
+        tonemap_reinhard2002 = fns.get("tonemap_reinhard2002")
+        imgs, exp = s.t_images, s.t_exposure
+        lut = torch.as_tensor(s.lut, dtype=torch.float32).expand(s.batch, 3, -1).contiguous()
+
+        def t_cal_merge(_):
+            with torch.inference_mode():
+                resp = calibrate_debevec(imgs, exp, samples=70, sampling="grid")
+                return merge_debevec(imgs, exp, resp)[0]
+
+        def t_merge(_):
+            with torch.inference_mode():
+                return merge_debevec(imgs, exp, lut)[0]
+
+        def t_tonemap(_):
+            with torch.inference_mode():
+                return tonemap_reinhard2002(s.t_radiance)
+
+        def t_pipeline(_):
+            with torch.inference_mode():
+                resp = calibrate_debevec(imgs, exp, samples=70, sampling="grid")
+                rad = merge_debevec(imgs, exp, resp)[0]
+                return tonemap_reinhard2002(rad)
+
+        fn = {"calibrate_merge": t_cal_merge, "merge": t_merge, "tonemap": t_tonemap, "pipeline": t_pipeline}[op]
+        calls["torchhdr"] = (nothing, fn)
+
+    # ---- OpenCV
+    if cv2 is None:
+        calls["opencv"] = "unavailable: cv2 not installed"
+    else:
+        cal = cv2.createCalibrateDebevec()  # samples=70, lambda=10, random=false
+        mrg = cv2.createMergeDebevec()
+        tm = cv2.createTonemapReinhard(gamma=GAMMA)
+        cv_lut = np.repeat(s.lut.astype(np.float32)[:, None, None], 3, axis=2)  # (256, 1, 3)
+
+        def c_cal_merge(_):
+            out = []
+            for imgs in s.cv_stacks:
+                resp = cal.process(imgs, s.cv_times)
+                out.append(mrg.process(imgs, s.cv_times, resp))
+            return out
+
+        def c_merge(_):
+            return [mrg.process(imgs, s.cv_times, cv_lut) for imgs in s.cv_stacks]
+
+        def c_tonemap(_):
+            return [tm.process(hdr) for hdr in s.cv_radiance]
+
+        def c_pipeline(_):
+            out = []
+            for imgs in s.cv_stacks:
+                resp = cal.process(imgs, s.cv_times)
+                out.append(tm.process(mrg.process(imgs, s.cv_times, resp)))
+            return out
+
+        fn = {"calibrate_merge": c_cal_merge, "merge": c_merge, "tonemap": c_tonemap, "pipeline": c_pipeline}[op]
+        calls["opencv"] = (nothing, fn)
+
+    # ---- colour-hdri
+    if colour_hdri is None:
+        calls["colour_hdri"] = "unavailable: colour_hdri not installed"
+    else:
+        co_lut = np.repeat(s.lut[:, None], 3, axis=1)  # (256, 3)
+        co_kw = {"sampling_function_kwargs": {"samples": colour_samples}}
+
+        def stacks_setup():
+            return [colour_stack(imgs, s.times) for imgs in s.co_stacks]
+
+        def co_cal_merge(stacks):
+            out = []
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                for st in stacks:
+                    crfs = colour_hdri.camera_response_functions_Debevec1997(st, **co_kw)
+                    out.append(colour_hdri.image_stack_to_HDRI(st, camera_response_functions=crfs))
+            return out
+
+        def co_merge(stacks):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return [colour_hdri.image_stack_to_HDRI(st, camera_response_functions=co_lut) for st in stacks]
+
+        def co_tonemap(_):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return [colour_hdri.tonemapping_operator_Reinhard2004(hdr) for hdr in s.co_radiance]
+
+        def co_pipeline(stacks):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                out = []
+                for st in stacks:
+                    crfs = colour_hdri.camera_response_functions_Debevec1997(st, **co_kw)
+                    hdr = colour_hdri.image_stack_to_HDRI(st, camera_response_functions=crfs)
+                    out.append(colour_hdri.tonemapping_operator_Reinhard2004(hdr))
+                return out
+
+        table = {
+            "calibrate_merge": (stacks_setup, co_cal_merge),
+            "merge": (stacks_setup, co_merge),
+            "tonemap": (nothing, co_tonemap),
+            "pipeline": (stacks_setup, co_pipeline),
+        }
+        calls["colour_hdri"] = table[op]
+    return calls
+
+
+# --------------------------------------------------------------------------------------------------------------
+# timing and quality
+
+
+def time_call(setup: Callable[[], Any], call: Callable[[Any], Any], *, repeats: int, single_run_above: float):
+    """One warm-up call, then the median of ``repeats`` calls (setup untimed). A warm-up slower than
+    ``single_run_above`` seconds is the only measurement ("single run")."""
+    gc.collect()
+    arg = setup()
+    t0 = time.perf_counter()
+    out = call(arg)
+    first = time.perf_counter() - t0
+    del arg
+    if first > single_run_above:
+        return {"ms": first * 1e3, "runs_ms": [first * 1e3], "single_run": True}, out
+    runs = []
+    for _ in range(repeats):
+        del out
+        gc.collect()
+        arg = setup()
+        t0 = time.perf_counter()
+        out = call(arg)
+        runs.append(time.perf_counter() - t0)
+        del arg
+    return {"ms": statistics.median(runs) * 1e3, "runs_ms": [r * 1e3 for r in runs], "single_run": False}, out
+
+
+def _to_rgb_list(lib: str, out: Any, batch: int) -> list[np.ndarray]:
+    """Outputs of every library as a list of (H, W, 3) float64 RGB arrays."""
+    if lib == "torchhdr":
+        arr = out.detach().to("cpu", torch.float64).permute(0, 2, 3, 1).numpy()
+        return [arr[b] for b in range(batch)]
+    if lib == "opencv":
+        return [np.asarray(o, dtype=np.float64)[..., ::-1] for o in out]
+    return [np.asarray(o, dtype=np.float64) for o in out]
+
+
+def radiance_error_stops(s: Scene, est: list[np.ndarray]) -> float:
+    """Scale-invariant log2 radiance RMSE (stops) against the ground truth, on pixels that some frame exposes
+    well (all channels within 8..247 of 255) -- a check that every library did comparable work."""
+    errs = []
+    for b, e in enumerate(est):
+        gt = s.radiance[b].astype(np.float64)
+        z = np.stack([s.co_stacks[b][n] for n in range(s.frames)])  # (N, H, W, 3) in [0, 1]
+        ok = ((z >= 8 / 255) & (z <= 247 / 255)).all(axis=-1).any(axis=0)
+        pos = np.isfinite(e).all(axis=-1) & (e > 0).all(axis=-1)
+        m = ok & pos
+        if not m.any():
+            return float("nan")
+        d = np.log2(e[m]) - np.log2(gt[m])
+        d -= d.mean()
+        errs.append(float(np.sqrt(np.mean(d**2))))
+        del z
+    return float(np.mean(errs))
+
+
+def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
+    rgb = _to_rgb_list(lib, out, s.batch)
+    q = {"finite_fraction": float(np.mean([np.isfinite(x).mean() for x in rgb]))}
+    if op in ("calibrate_merge", "merge"):
+        q["log2_radiance_rmse_stops"] = radiance_error_stops(s, rgb)
+    else:
+        fin = [x[np.isfinite(x)] for x in rgb]
+        q["output_mean"] = float(np.mean([f.mean() for f in fin if f.size]))
+    return q
+
+
+# --------------------------------------------------------------------------------------------------------------
+# targets
+
+
+def target_for(op: str, size: str) -> tuple[str, float] | None:
+    """(what, limit): the speed target that applies to a row, or None."""
+    if op == "calibrate_merge" and size == "1024x768":
+        return "ratio_opencv", 1.0
+    if op == "merge" and size == "4000x3000":
+        return "ratio_opencv", 1.0
+    if op == "tonemap":
+        return "ratio_opencv", 1.0
+    if op.startswith("batch B=") and op != "batch B=1":
+        return "scaling_vs_B1", 3.0  # the brief's target for B=4; kept for other --batch values
+    return None
+
+
+NOTES = {
+    "calibrate_merge": "ours/cv2: 70 grid samples; colour-hdri: Grossberg2003 1000 histogram samples",
+    "merge": "same true inverse response given to all",
+    "tonemap": "ours Reinhard2002 global+sRGB; cv2 Reinhard-Devlin gamma 2.2; colour Reinhard2004 linear",
+    "batch": "calibrate+merge+tonemap; baselines loop over the stacks",
+}
+
+
+# --------------------------------------------------------------------------------------------------------------
+# driver
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    sizes = []
+    for part in text.split(","):
+        part = part.strip().lower()
+        if not part:
+            continue
+        try:
+            w, h = (int(v) for v in part.split("x"))
+        except ValueError:
+            raise SystemExit(f"--sizes: expected WIDTHxHEIGHT[,WIDTHxHEIGHT...], got {part!r}") from None
+        if w < 16 or h < 16:
+            raise SystemExit(f"--sizes: each size must be at least 16x16, got {part!r}")
+        sizes.append((w, h))
+    if not sizes:
+        raise SystemExit("--sizes: no size given")
+    return sizes
+
+
+def machine_info(threads: int) -> dict[str, Any]:
+    def ver(mod):
+        return getattr(mod, "__version__", None) if mod is not None else None
+
+    try:
+        import torchhdr
+
+        th_ver = getattr(torchhdr, "__version__", None)
+    except Exception:
+        th_ver = None
+    try:
+        import kornia
+
+        k_ver = kornia.__version__
+    except Exception:
+        k_ver = None
+    try:
+        import colour
+
+        c_ver = colour.__version__
+    except Exception:
+        c_ver = None
+    cpu_model = None
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu_model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = None
+    return {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": cpu_model or platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": affinity,
+        "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "python": platform.python_version(),
+        "threads_requested": threads,
+        "torch_threads": torch.get_num_threads(),
+        "opencv_threads": cv2.getNumThreads() if cv2 is not None else None,
+        "blas_threads": _THREADS,
+        "versions": {
+            "torch": torch.__version__,
+            "torchhdr": th_ver,
+            "kornia": k_ver,
+            "numpy": np.__version__,
+            "opencv": ver(cv2),
+            "colour": c_ver,
+            "colour_hdri": ver(colour_hdri),
+        },
+        "time_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def parallel_probe(threads: int) -> dict[str, float]:
+    """Milliseconds per small torch op (x * 1.5 on 147k floats) with ``threads`` and with 1 thread. On a machine
+    shared with other busy processes, every multi-threaded op can wait a scheduler slice for its second thread:
+    a large gap here means the timings below measure contention, not code."""
+    x = torch.rand(3 * 192 * 256)
+    out = {}
+    for n in sorted({1, threads}):
+        torch.set_num_threads(n)
+        y = x * 1.5
+        t0 = time.perf_counter()
+        for _ in range(50):
+            y = x * 1.5
+        out[f"ms_per_op_{n}_threads"] = (time.perf_counter() - t0) / 50 * 1e3
+        del y
+    torch.set_num_threads(threads)
+    return out
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str, Any]:
+    row: dict[str, Any] = {"op": op_label, "size": size, "batch": s.batch, "frames": s.frames, "note": NOTES.get(
+        op_kind if op_kind != "pipeline" else "batch", "")}
+    calls = make_calls(op_kind, s, colour_samples=args.colour_samples)
+    for lib in LIBS:
+        c = calls[lib]
+        if isinstance(c, str):
+            row[lib] = {"ms": None, "error": c}
+            continue
+        setup, call = c
+        try:
+            res, out = time_call(setup, call, repeats=args.repeats, single_run_above=args.single_run_above)
+            try:
+                res["quality"] = quality(op_kind, lib, s, out)
+            except Exception as exc:  # quality is informative only
+                res["quality"] = {"error": f"{type(exc).__name__}: {exc}"}
+            del out
+        except Exception as exc:
+            res = {"ms": None, "error": f"{type(exc).__name__}: {exc}"}
+            if args.verbose:
+                traceback.print_exc()
+        row[lib] = res
+        gc.collect()
+    ours = row["torchhdr"].get("ms")
+    for lib, key in (("opencv", "ratio_opencv"), ("colour_hdri", "ratio_colour")):
+        theirs = row[lib].get("ms")
+        row[key] = ours / theirs if ours and theirs else None
+    row["peak_rss_mb_after"] = peak_rss_mb()
+    return row
+
+
+def evaluate_targets(rows: list[dict[str, Any]]) -> None:
+    b1 = {r["size"]: r for r in rows if r["op"] == "batch B=1"}
+    for r in rows:
+        if r["op"].startswith("batch B=") and r["op"] != "batch B=1" and r["size"] in b1:
+            base = b1[r["size"]]
+            for lib in LIBS:
+                a, b = r[lib].get("ms"), base[lib].get("ms")
+                r[lib]["scaling_vs_B1"] = a / b if a and b else None
+            r["scaling_vs_B1"] = r["torchhdr"].get("scaling_vs_B1")
+        tgt = target_for(r["op"], r["size"])
+        if tgt is None:
+            r["target"] = None
+            r["status"] = None
+            continue
+        key, limit = tgt
+        value = r.get(key)
+        r["target"] = {"metric": key, "limit": limit, "value": value}
+        r["status"] = "n/a" if value is None else ("PASS" if value <= limit else "MISS")
+
+
+def _fmt_probe(probe: dict[str, float]) -> str:
+    return ", ".join(f"{k.removeprefix('ms_per_op_').replace('_', ' ')}: {v:.3f}" for k, v in probe.items())
+
+
+def _fmt_ms(res: dict[str, Any]) -> str:
+    ms = res.get("ms")
+    if ms is None:
+        return "n/a"
+    text = f"{ms:,.1f}" if ms < 1e4 else f"{ms:,.0f}"
+    return text + ("*" if res.get("single_run") else "")
+
+
+def _fmt_ratio(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}x"
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    head = ["op", "size", "torchhdr ms", "opencv ms", "colour-hdri ms", "ratio vs opencv", "ratio vs colour",
+            "target", "status"]
+    lines = []
+    for r in rows:
+        tgt = r.get("target")
+        if tgt is None:
+            ttxt = "-"
+        elif tgt["metric"] == "scaling_vs_B1":
+            v = tgt["value"]
+            ttxt = f"{r['op'][6:]}/B=1 {'n/a' if v is None else f'{v:.2f}x'} <= {tgt['limit']:.0f}x"
+        else:
+            ttxt = f"<= {tgt['limit']:.1f}x opencv"
+        lines.append([r["op"], r["size"], _fmt_ms(r["torchhdr"]), _fmt_ms(r["opencv"]), _fmt_ms(r["colour_hdri"]),
+                      _fmt_ratio(r.get("ratio_opencv")), _fmt_ratio(r.get("ratio_colour")), ttxt,
+                      r.get("status") or "-"])
+    widths = [max(len(h), *(len(ln[i]) for ln in lines)) if lines else len(h) for i, h in enumerate(head)]
+
+    def fmt(cells):
+        return "| " + " | ".join(c.ljust(w) if i < 2 or i >= 7 else c.rjust(w)
+                                 for i, (c, w) in enumerate(zip(cells, widths))) + " |"
+
+    print(fmt(head))
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    for ln in lines:
+        print(fmt(ln))
+    print("ms: median of repeats after a warm-up; * = single run (one call took longer than --single-run-above).")
+    print("ratio = torchhdr time / baseline time (< 1 means torchhdr is faster).")
+    for op, note in NOTES.items():
+        print(f"  {op}: {note}")
+    errors = [(r["op"], r["size"], lib, r[lib]["error"]) for r in rows for lib in LIBS if r[lib].get("error")]
+    for op, size, lib, err in errors:
+        print(f"  ERROR {op} {size} {lib}: {err}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", default=None, help=f"comma-separated WIDTHxHEIGHT (default {DEFAULT_SIZES}; "
+                                                 f"--quick: {QUICK_SIZES})")
+    p.add_argument("--frames", type=int, default=3, help="frames per stack N (default 3)")
+    p.add_argument("--repeats", type=int, default=None, help="timed repeats after the warm-up (default 5; --quick 1)")
+    p.add_argument("--threads", type=int, default=2, help="threads for torch, OpenCV and BLAS (default 2)")
+    p.add_argument("--blas-threads", type=int, default=None,
+                   help="threads of numpy's BLAS (colour-hdri's least squares; default --threads, --quick: 1). "
+                        "OpenBLAS with several threads on a busy machine can be many times slower than with one")
+    p.add_argument("--batch", type=int, default=4, help="B for the batch-scaling rows (default 4)")
+    p.add_argument("--batch-size", default=None, help="WIDTHxHEIGHT of the batch rows (default 1024x768; "
+                                                      "--quick: the first size)")
+    p.add_argument("--quick", action="store_true", help="small sizes and one repeat, for a smoke test")
+    p.add_argument("--json", default=None, help="write the results and machine info to this JSON file")
+    p.add_argument("--ops", default=",".join(ALL_OPS), help=f"comma-separated subset of {','.join(ALL_OPS)}")
+    p.add_argument("--colour-samples", type=int, default=None,
+                   help="samples_Grossberg2003 samples for colour-hdri's calibration (default 1000, colour-hdri's "
+                        "own default; --quick: 100, since its dense least-squares solve costs seconds)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic inputs (default 0)")
+    p.add_argument("--single-run-above", type=float, default=60.0,
+                   help="seconds: a warm-up call slower than this is timed once (default 60)")
+    p.add_argument("--verbose", action="store_true", help="print tracebacks of failing calls")
+    args = p.parse_args(argv)
+
+    ops = [o.strip() for o in args.ops.split(",") if o.strip()]
+    bad = [o for o in ops if o not in ALL_OPS]
+    if bad or not ops:
+        p.error(f"--ops: expected a comma-separated subset of {', '.join(ALL_OPS)}, got {args.ops!r}")
+    if args.frames < 2:
+        p.error(f"--frames: expected >= 2, got {args.frames}")
+    if args.batch < 2:
+        p.error(f"--batch: expected >= 2, got {args.batch}")
+    if args.threads < 1:
+        p.error(f"--threads: expected >= 1, got {args.threads}")
+    sizes = parse_sizes(args.sizes or (QUICK_SIZES if args.quick else DEFAULT_SIZES))
+    if args.repeats is None:
+        args.repeats = 1 if args.quick else 5
+    if args.colour_samples is None:
+        args.colour_samples = 100 if args.quick else 1000
+    if args.colour_samples < 2:
+        p.error(f"--colour-samples: expected >= 2, got {args.colour_samples}")
+    NOTES["calibrate_merge"] = (f"ours/cv2: 70 grid samples; colour-hdri: Grossberg2003 {args.colour_samples} "
+                                f"histogram samples")
+    if args.repeats < 1:
+        p.error(f"--repeats: expected >= 1, got {args.repeats}")
+    batch_size = parse_sizes(args.batch_size)[0] if args.batch_size else (sizes[0] if args.quick else (1024, 768))
+
+    torch.set_num_threads(args.threads)
+    if cv2 is not None:
+        cv2.setNumThreads(args.threads)
+    info = machine_info(args.threads)
+    info["parallel_probe_start"] = parallel_probe(args.threads)
+    print(f"torchhdr benchmark: {info['processor']}, {info['cpu_count']} CPUs "
+          f"(affinity {info['cpu_affinity']}), threads torch={info['torch_threads']} "
+          f"opencv={info['opencv_threads']} blas={info['blas_threads']}, load {info['loadavg_start']}")
+    print(f"versions: {info['versions']}")
+    print(f"parallel probe (ms per small torch op): {_fmt_probe(info['parallel_probe_start'])}")
+    print(f"frames N={args.frames}, repeats={args.repeats}, seed={args.seed}, sizes "
+          f"{', '.join(f'{w}x{h}' for w, h in sizes)}", flush=True)
+
+    rows: list[dict[str, Any]] = []
+    t_start = time.perf_counter()
+    per_size = [o for o in ops if o != "batch"]
+    for w, h in sizes if per_size else []:
+        size = f"{w}x{h}"
+        scene = build_scene(w, h, batch=1, frames=args.frames, seed=args.seed)
+        for op in per_size:
+            print(f"  {op} {size} ...", flush=True)
+            rows.append(run_row(op, op, size, scene, args))
+        del scene
+        gc.collect()
+    if "batch" in ops:
+        w, h = batch_size
+        size = f"{w}x{h}"
+        scene = build_scene(w, h, batch=args.batch, frames=args.frames, seed=args.seed)
+        one = Scene(**{**scene.__dict__,
+                       "batch": 1, "radiance": scene.radiance[:1],
+                       "t_images": scene.t_images[:1].contiguous(), "t_exposure": scene.t_exposure[:1].contiguous(),
+                       "t_radiance": scene.t_radiance[:1].contiguous(), "cv_stacks": scene.cv_stacks[:1],
+                       "cv_radiance": scene.cv_radiance[:1], "co_stacks": scene.co_stacks[:1],
+                       "co_radiance": scene.co_radiance[:1]})
+        print(f"  batch B=1 {size} ...", flush=True)
+        rows.append(run_row("batch B=1", "pipeline", size, one, args))
+        print(f"  batch B={args.batch} {size} ...", flush=True)
+        rows.append(run_row(f"batch B={args.batch}", "pipeline", size, scene, args))
+        del scene, one
+    evaluate_targets(rows)
+    info["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    info["peak_rss_mb"] = peak_rss_mb()
+    info["parallel_probe_end"] = parallel_probe(args.threads)
+    info["wall_s"] = time.perf_counter() - t_start
+    print()
+    print_table(rows)
+    print(f"machine load {info['loadavg_start']} -> {info['loadavg_end']}; parallel probe at the end: "
+          f"{_fmt_probe(info['parallel_probe_end'])}; peak RSS {info['peak_rss_mb']:.0f} MB; "
+          f"wall {info['wall_s']:.0f} s")
+
+    if args.json:
+        result = {
+            "machine": info,
+            "args": {
+                "sizes": [f"{w}x{h}" for w, h in sizes], "frames": args.frames, "repeats": args.repeats,
+                "threads": args.threads, "blas_threads": _THREADS, "batch": args.batch,
+                "batch_size": f"{batch_size[0]}x{batch_size[1]}", "quick": args.quick, "ops": ops, "seed": args.seed,
+                "colour_samples": args.colour_samples, "single_run_above_s": args.single_run_above,
+            },
+            "notes": NOTES,
+            "rows": rows,
+        }
+        path = pathlib.Path(args.json)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(_finite_or_none(result), indent=2, allow_nan=False, default=_json_default))
+        os.replace(tmp, path)
+        print(f"wrote {path}")
+    return 0
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _finite_or_none(o):
+    """JSON has no NaN / Inf: write them as null."""
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_none(v) for v in o]
+    if isinstance(o, (float, np.floating)) and not np.isfinite(o):
+        return None
+    return o
+
+
+if __name__ == "__main__":
+    sys.exit(main())

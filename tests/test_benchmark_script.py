@@ -1,0 +1,126 @@
+"""scripts/benchmark.py: the input builder is right, and ``--quick`` produces a complete, consistent JSON report.
+
+Speed targets are NOT asserted here (DESIGN.md section 8: they live in the benchmark's table, never in timed unit
+tests); this only checks that every row was measured.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "scripts" / "benchmark.py"
+LIBS = ("torchhdr", "opencv", "colour_hdri")
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("torchhdr_benchmark_script", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def bench():
+    if not SCRIPT.is_file():
+        pytest.skip(f"{SCRIPT} missing")
+    return _load()
+
+
+def test_build_scene_is_deterministic_and_matches_its_ground_truth(bench):
+    a = bench.build_scene(48, 32, batch=2, frames=3, seed=7)
+    b = bench.build_scene(48, 32, batch=2, frames=3, seed=7)
+    c = bench.build_scene(48, 32, batch=2, frames=3, seed=8)
+    assert a.t_images.shape == (2, 3, 3, 32, 48) and a.t_exposure.shape == (2, 3)
+    assert np.array_equal(a.t_images.numpy(), b.t_images.numpy())
+    assert not np.array_equal(a.t_images.numpy(), c.t_images.numpy())
+    # frames are 2 stops apart, increasing
+    np.testing.assert_allclose(a.times[1:] / a.times[:-1], 4.0)
+    # every library sees the same pixels: OpenCV BGR uint8, colour-hdri float64 RGB, torch float32 RGB
+    for bi in range(2):
+        for n in range(3):
+            rgb8 = (a.t_images[bi, n].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+            assert np.array_equal(a.cv_stacks[bi][n], rgb8[..., ::-1])
+            np.testing.assert_allclose(a.co_stacks[bi][n], rgb8 / 255.0, atol=1e-12)
+        np.testing.assert_allclose(a.cv_radiance[bi][..., ::-1], a.radiance[bi])
+    # pixels follow the camera model z = (E t)^(1/2.2) up to noise and quantisation, where not clipped
+    e_t = a.t_radiance.unsqueeze(1) * a.t_exposure[..., None, None, None]
+    ok = (e_t > 0.01) & (e_t < 0.95)
+    pred = e_t.clamp(0, 1) ** (1 / bench.GAMMA)
+    err = (a.t_images - pred)[ok].abs()
+    assert ok.float().mean() > 0.3
+    assert err.max() < 3.5 / 255 and err.mean() < 1.0 / 255
+    # the shared inverse response inverts the camera curve (above its floor at z = 0)
+    z = np.linspace(0, 1, 256)[1:]
+    np.testing.assert_allclose(bench.true_lut()[1:] ** (1 / bench.GAMMA), z, rtol=1e-12)
+    assert bench.true_lut()[0] > 0
+
+
+def test_parse_sizes_rejects_bad_text(bench):
+    assert bench.parse_sizes("1024x768, 4000x3000") == [(1024, 768), (4000, 3000)]
+    with pytest.raises(SystemExit, match="WIDTHxHEIGHT"):
+        bench.parse_sizes("1024by768")
+
+
+def test_bad_arguments_exit_with_a_message(bench, capsys):
+    for argv, needle in ((["--ops", "merge,bogus"], "bogus"), (["--frames", "1"], "--frames"),
+                         (["--repeats", "0"], "--repeats")):
+        with pytest.raises(SystemExit) as info:
+            bench.main(argv)
+        assert info.value.code == 2
+        assert needle in capsys.readouterr().err
+
+
+def test_quick_run_writes_every_row_with_positive_times(tmp_path):
+    pytest.importorskip("cv2", reason="OpenCV (opencv-python-headless) is needed for the baseline columns")
+    pytest.importorskip("colour_hdri", reason="colour-hdri is needed for the baseline columns")
+    out = tmp_path / "bench.json"
+    # one thread: the quick run is a completeness check, and on a shared 2-core machine 2 threads mostly wait
+    cmd = [sys.executable, str(SCRIPT), "--quick", "--threads", "1", "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "| op" in proc.stdout and "torchhdr ms" in proc.stdout
+    data = json.loads(out.read_text())
+
+    machine = data["machine"]
+    for key in ("platform", "cpu_count", "torch_threads", "opencv_threads", "versions"):
+        assert machine[key] is not None, key
+    assert machine["torch_threads"] == data["args"]["threads"]
+    assert {"torch", "numpy", "opencv", "colour_hdri"} <= set(machine["versions"])
+
+    rows = data["rows"]
+    sizes = data["args"]["sizes"]
+    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap") for size in sizes}
+    expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
+                                                            data["args"]["batch_size"])}
+    assert {(r["op"], r["size"]) for r in rows} == expected
+    for r in rows:
+        for lib in LIBS:
+            res = r[lib]
+            assert res.get("error") is None, (r["op"], lib, res.get("error"))
+            assert isinstance(res["ms"], float) and res["ms"] > 0, (r["op"], lib, res)
+            assert all(t > 0 for t in res["runs_ms"])
+            assert res["quality"]["finite_fraction"] > 0.99, (r["op"], lib, res["quality"])
+        assert math.isclose(r["ratio_opencv"], r["torchhdr"]["ms"] / r["opencv"]["ms"], rel_tol=1e-9)
+        assert math.isclose(r["ratio_colour"], r["torchhdr"]["ms"] / r["colour_hdri"]["ms"], rel_tol=1e-9)
+        if r["target"] is not None:
+            value, limit = r["target"]["value"], r["target"]["limit"]
+            assert r["status"] == ("PASS" if value <= limit else "MISS")
+    # every merger produced radiance close to the ground truth (scale-invariant log2 error, in stops), so the
+    # timings compare comparable work; the threshold is loose since 8-bit data and calibration limit accuracy
+    for r in rows:
+        if r["op"] in ("calibrate_merge", "merge"):
+            for lib in LIBS:
+                assert r[lib]["quality"]["log2_radiance_rmse_stops"] < 0.5, (r["op"], lib, r[lib]["quality"])
+    b4 = next(r for r in rows if r["op"].startswith("batch B=") and r["op"] != "batch B=1")
+    b1 = next(r for r in rows if r["op"] == "batch B=1")
+    assert math.isclose(b4["scaling_vs_B1"], b4["torchhdr"]["ms"] / b1["torchhdr"]["ms"], rel_tol=1e-9)

@@ -1,0 +1,233 @@
+"""Shared engine of the per-pixel weighted-average merges (:mod:`.debevec` log domain, :mod:`.linear`).
+
+Both merges estimate, per pixel and channel, ``E = sum_n w_n f(g(Z_n) / t_n) / sum_n w_n`` with ``f = log`` (then
+``exp`` of the mean) or ``f = identity``. The work is organised for few passes over memory:
+
+* the inverse response divided by each exposure time, ``g / t_n``, and its level-to-level slope are precomputed as
+  small per-frame tables ``(N, B, C, L)``, so ``g(Z_n) / t_n`` (linear interpolation between levels) costs one
+  truncation and two gathers per value, and ``- ln t_n`` needs no pass of its own;
+* the image is processed in blocks of rows (about 2^18 values on CPU, whole images on GPU) so that every temporary
+  stays in cache; the blocks are written into preallocated outputs (autograd records the slice copies, so the
+  result stays differentiable);
+* nothing of size ``(B, N, C, H, W)`` is materialised beyond the input itself.
+
+Saturation safety: a frame is *informative* for a pixel and channel when its (unmasked) weight is above the
+weighting function's clip floor (:func:`~torchhdr.merge.weights.weight_floor`: 0 for the hat, i.e. ``0 < Z < 1``;
+OpenCV's 1e-6 epsilon for ``"opencv"``, i.e. 8-bit levels 1..254). A channel with no informative frame (all frames
+saturated, all black, or all masked out) cannot be estimated; it takes ``g(Z) / t`` of the shortest exposure when
+that frame's value is ``>= 0.5`` (the saturated side: the shortest exposure gives the tightest lower bound) and of
+the longest exposure otherwise (the black side: the longest exposure gives the tightest upper bound). The test is
+made as ``g(Z_short) >= g(0.5)``, which is the same for an increasing response and needs no extra pass. The fallback
+ignores masks (it is a last resort and the pixel is flagged). ``valid`` is False wherever any channel fell back.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..core.checks import (
+    check_choice,
+    check_float,
+    check_ndim,
+    check_exposure,
+    check_mask,
+    check_range,
+    check_response,
+    check_same_device,
+    check_stack,
+    value_checks_enabled,
+)
+from ..core.numerics import accum_dtype
+from .weights import _OPENCV_EPS, MERGE_WEIGHTS
+
+__all__ = ["MERGE_WEIGHT_MODES", "check_merge_inputs", "weighted_merge"]
+
+#: how per-channel weights are combined: ``"channel"`` (each channel its own) or ``"mean"`` (OpenCV: shared mean)
+MERGE_WEIGHT_MODES = ("channel", "mean")
+
+#: values per block on CPU (keeps the ~15 live temporaries of a block inside L2/L3 cache)
+_CPU_BLOCK = 1 << 18
+#: values per block on accelerators (one block per image in practice: launch overhead dominates there)
+_GPU_BLOCK = 1 << 28
+
+
+def check_stack_fast(images: torch.Tensor, name: str = "images") -> torch.Tensor:
+    """:func:`~torchhdr.core.checks.check_stack` with a one-pass value scan.
+
+    The free shape / dtype checks run as usual; the NaN / Inf / [0, 1] scan is a single ``aminmax`` (NaN
+    propagates into both ends), about 15x cheaper than ``isfinite`` + ``min`` + ``max`` on CPU. Only when that scan
+    fails does the full check run, to raise its detailed message.
+    """
+    check_float(images, name)
+    check_ndim(images, 5, name, "(B, N, C, H, W)")
+    if images.shape[1] < 1 or not value_checks_enabled() or images.numel() == 0:
+        return check_stack(images, name) if images.shape[1] < 1 else images
+    lo, hi = torch.aminmax(images)
+    if not (bool(lo >= 0.0) and bool(hi <= 1.0)):
+        check_stack(images, name)  # raises the detailed error
+    return images
+
+
+def check_merge_inputs(
+    images: torch.Tensor,
+    exposure: torch.Tensor,
+    response: torch.Tensor,
+    mask: torch.Tensor | None,
+    weights: str,
+    weight_mode: str,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Validate the merge inputs; returns the response expanded to ``(B, C, L)`` and the mask (or None)."""
+    check_stack_fast(images, "images")
+    check_choice(weights, "weights", MERGE_WEIGHTS)
+    check_choice(weight_mode, "weight_mode", MERGE_WEIGHT_MODES)
+    b, n, c, h, w = images.shape
+    exposure = check_exposure(exposure, b, n, "exposure")
+    check_same_device("images", images, "exposure", exposure)
+    lut = check_response(response, b, c, "response")
+    check_same_device("images", images, "response", lut)
+    check_range(lut.detach(), "response", 0.0, None)
+    if mask is not None:
+        if isinstance(mask, torch.Tensor) and mask.dim() == 4:  # (B, 1, H, W): one mask for every frame
+            mask = mask.unsqueeze(1)
+        mask = check_mask(mask, (b, n, c, h, w), "mask")
+        check_same_device("images", images, "mask", mask)
+    return lut, mask
+
+
+def _is_row_major(x: torch.Tensor) -> bool:
+    """True when the strides of the non-singleton dims decrease (slices of such a tensor give dense results)."""
+    strides = [st for st, sz in zip(x.stride(), x.shape) if sz > 1]
+    return all(a >= bb for a, bb in zip(strides, strides[1:])) and (not strides or strides[-1] == 1)
+
+
+def _opencv_level_weights(z: torch.Tensor) -> torch.Tensor:
+    """OpenCV's triangle weights in level units: ``max(min(k, 255 - k), 1e-6)`` with ``k = round(255 z)``.
+
+    Equal to ``255 * weights_opencv(z)`` (``k = 127`` and ``k = 128`` both give 127, levels 0 and 255 give the
+    epsilon) but made of cheap float passes instead of an int64 table lookup.
+    """
+    k = z.detach().mul(255.0).round_()
+    return torch.minimum(k, 255.0 - k).clamp_min_(_OPENCV_EPS)
+
+
+def weighted_merge(
+    images: torch.Tensor,
+    exposure: torch.Tensor,
+    lut: torch.Tensor,
+    *,
+    weights: str,
+    weight_mode: str,
+    mask: torch.Tensor | None,
+    log_domain: bool,
+    block: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The merge proper on validated inputs (see the module docstring). Returns ``(radiance, valid)``.
+
+    ``block`` overrides the number of values per block of rows (tests use it to exercise the block seams).
+    """
+    b, n_frames, c, h, w = images.shape
+    out_dtype = images.dtype
+    dt = accum_dtype(out_dtype)
+    dev = images.device
+    n_levels = lut.shape[-1]
+
+    radiance = torch.empty((b, c, h, w), dtype=out_dtype, device=dev)
+    valid = torch.empty((b, 1, h, w), dtype=torch.bool, device=dev)
+    if radiance.numel() == 0:
+        return radiance, valid
+
+    finfo = torch.finfo(dt)
+    tiny = finfo.tiny
+    out_max = torch.finfo(out_dtype).max
+    log_max = math.log(out_max) - 1e-3  # exp of it is finite in the output dtype
+
+    # Per-frame tables of g / t_n and of its slope between levels (last slope 0: z = 1 hits level L-1 exactly),
+    # flattened over (B, C, L) so that one int32 index_select per table serves every stack and channel. In the log
+    # domain the table is floored at `tiny`, so every interpolated value is > 0 and its log finite.
+    g = lut.to(dt)
+    inv_t = 1.0 / exposure.to(dt)  # (B, N)
+    tab = (g.unsqueeze(0) * inv_t.t()[:, :, None, None]).clamp(tiny if log_domain else 0.0, finfo.max)  # (N,B,C,L)
+    slope = torch.cat([tab[..., 1:] - tab[..., :-1], torch.zeros_like(tab[..., :1])], dim=-1)
+    offset = (torch.arange(b * c, device=dev, dtype=torch.int32) * n_levels).view(b, c, 1, 1)
+
+    # the shortest / longest exposure of each stack, as (B, 1, 1, 1) 0/1 lerp weights per frame, and the value
+    # g(0.5) / t_short that tells the saturated side (g(Z_short) >= g(0.5), i.e. Z_short >= 0.5) from the black one
+    short_idx = exposure.argmin(dim=1)
+    is_short = torch.nn.functional.one_hot(short_idx, n_frames).to(dt)  # (B, N)
+    is_long = torch.nn.functional.one_hot(exposure.argmax(dim=1), n_frames).to(dt)
+    tab_short = tab[short_idx, torch.arange(b, device=dev)]  # (B, C, L)
+    mid = 0.5 * (n_levels - 1)
+    m0 = int(math.floor(mid))
+    m1 = min(m0 + 1, n_levels - 1)
+    sat_threshold = (tab_short[..., m0] + (mid - m0) * (tab_short[..., m1] - tab_short[..., m0])).view(b, c, 1, 1)
+
+    tab = tab.reshape(n_frames, -1)
+    slope = slope.reshape(n_frames, -1)
+
+    floor = _OPENCV_EPS if weights == "opencv" else 0.0  # in the level units of the opencv weights below
+    reuse_pos = weights == "opencv" and n_levels == 256  # round(255 z) == round(pos)
+    track_max = weight_mode == "mean" or floor > 0.0
+    clamp_inputs = not value_checks_enabled()  # values were range-checked otherwise: skip the pass
+    needs_grad = torch.is_grad_enabled() and (images.requires_grad or lut.requires_grad or exposure.requires_grad)
+    write_direct = not needs_grad and dt == out_dtype  # compute the final lerp straight into the output slice
+
+    if mask is not None:
+        mask = mask.expand(b, n_frames, mask.shape[2], h, w)
+    if not _is_row_major(images):  # e.g. a permuted channels-last array: one copy, so every block is dense
+        images = images.contiguous()
+
+    if block is None:
+        block = _CPU_BLOCK if dev.type == "cpu" else _GPU_BLOCK
+    rows = max(1, block // max(1, b * c * w))
+
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        acc = wsum = wmax = fb_short = fb_long = None
+        for i in range(n_frames):
+            z = images[:, i, :, r0:r1].to(dt)
+            if clamp_inputs:
+                z = z.clamp(0.0, 1.0)
+            # g(Z) / t_i by linear interpolation between the L levels (int truncation == floor for pos >= 0)
+            pos = z * (n_levels - 1)
+            idx = pos.detach().int().add_(offset).view(-1)
+            val = tab[i].index_select(0, idx).view_as(pos)
+            val = torch.addcmul(val, slope[i].index_select(0, idx).view_as(pos), torch.frac(pos))
+            # weights (per channel)
+            if weights == "hat":
+                wc = torch.minimum(z, 1.0 - z)  # == weights_hat(z) on [0, 1]
+            else:  # OpenCV's table in level units: max(min(k, 255 - k), eps), k = round(255 z)
+                k = (pos.detach().round() if reuse_pos else z.detach().mul(255.0).round_())
+                wc = torch.minimum(k, 255.0 - k).clamp_min_(_OPENCV_EPS)
+            if mask is not None:
+                wc = wc * mask[:, i, :, r0:r1].to(dt)
+            wi = wc.sum(dim=1, keepdim=True) if weight_mode == "mean" else wc
+            term = torch.log(val) if log_domain else val
+            if acc is None:
+                acc = wi * term
+                wsum = wi.clone()
+                wmax = wc.detach().clone() if track_max else None
+                fb_short = fb_long = val
+            else:
+                acc.addcmul_(wi, term)
+                wsum.add_(wi)
+                if wmax is not None:
+                    torch.maximum(wmax, wc.detach(), out=wmax)
+                # fallback candidates: a lerp with 0/1 weights selects exactly and is cheaper than a bool where
+                fb_short = torch.lerp(fb_short, val, is_short[:, i].view(b, 1, 1, 1))
+                fb_long = torch.lerp(fb_long, val, is_long[:, i].view(b, 1, 1, 1))
+        est = acc / wsum.clamp_min(tiny)
+        if log_domain:
+            est = torch.exp(est.clamp_max(log_max))
+        # 1.0 where the channel has an informative frame, else 0.0 (float flags: bool ops are slow on CPU)
+        informative = (wmax.sub_(floor) if wmax is not None else wsum.clone()).sign_().clamp_min_(0.0)
+        saturated_side = fb_short.detach().sub(sat_threshold).sign_().add_(1.0).clamp_max_(1.0)
+        fallback = torch.lerp(fb_long, fb_short, saturated_side)
+        if write_direct:
+            torch.lerp(fallback, est, informative, out=radiance[:, :, r0:r1])
+        else:
+            est = torch.lerp(fallback, est, informative)
+            radiance[:, :, r0:r1] = est.clamp_max(out_max) if out_max < finfo.max else est
+        valid[:, :, r0:r1] = informative.amin(dim=1, keepdim=True) > 0.5
+    return radiance, valid

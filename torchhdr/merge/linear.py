@@ -1,0 +1,114 @@
+"""Linear-domain radiance merge: weighted average of exposures ``g(Z) / t`` (seed 002, eq. 3.14)."""
+
+from __future__ import annotations
+
+import torch
+
+from ..core.checks import check_choice
+from ..core.registry import HDROp, register_op
+from ._engine import MERGE_WEIGHT_MODES, check_merge_inputs, weighted_merge
+from .weights import MERGE_WEIGHTS
+
+__all__ = ["merge_linear", "MergeLinear"]
+
+
+def merge_linear(
+    images: torch.Tensor,
+    exposure: torch.Tensor,
+    response: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    *,
+    weights: str = "hat",
+    weight_mode: str = "channel",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Merge an exposure stack into radiance with a linear-domain weighted average of ``g(Z) / t``.
+
+    ``(B, N, C, H, W), (B, N), (B, C, L)[, (B, N, 1, H, W)] -> (B, C, H, W), (B, 1, H, W)``. Per pixel and channel,
+
+        ``E = sum_n w(Z_n) g(Z_n) / t_n / sum_n w(Z_n)``,
+
+    with ``g`` the inverse response (linearly interpolated between its ``L`` levels) and ``t_n`` the exposure
+    times. Same weights, masks, fallback and ``valid`` rules as :func:`~torchhdr.merge.debevec.merge_debevec`; the
+    arithmetic mean is unbiased for noisy linear data where Debevec's geometric mean is not.
+
+    Saturation safety: a channel with no informative frame (weight above the clip floor: ``0 < Z < 1`` for the
+    hat, 8-bit levels 1..254 for ``"opencv"``; masked-out frames never count) is not estimated: it takes
+    ``g(Z) / t`` of the shortest exposure if that frame's value is ``>= 0.5`` (saturated side) and of the longest
+    exposure otherwise (black side), and ``valid`` is False there. With ``weight_mode="mean"`` the weights are shared across
+    channels (as OpenCV does) but this test is still made per channel, so a channel clipped in every frame falls
+    back even when the other channels are well exposed. Outputs are finite and >= 0.
+
+    Args:
+        images: LDR stack ``(B, N, C, H, W)`` in [0, 1] (float16/bfloat16 inputs are accumulated in float32).
+        exposure: exposure times ``(B, N)`` in seconds, > 0.
+        response: inverse camera response LUT ``(B, C, L)`` or ``(C, L)`` (B and C may be 1), >= 0, on the levels
+            ``z_i = i / (L - 1)``.
+        mask: optional bool ``(B, N, 1, H, W)`` (or ``(B, N, C, H, W)``, anything broadcastable; a 4-D
+            ``(B, 1, H, W)`` mask applies to every frame) valid-pixel masks; False gives the frame weight 0 there.
+            A tensor, so positional-or-keyword (not a module argument).
+        weights: ``"hat"`` (Debevec & Malik, eq. 3.15, :func:`~torchhdr.merge.weights.weights_hat`) or ``"opencv"``
+            (:func:`~torchhdr.merge.weights.weights_opencv`).
+        weight_mode: ``"channel"`` (each channel weighted by its own value) or ``"mean"`` (the channel mean of the
+            weights, shared by all channels, as OpenCV's ``MergeDebevec``).
+
+    Returns:
+        ``(radiance, valid)``: radiance ``(B, C, H, W)`` (dtype of ``images``, relative units of ``g / t``) and
+        ``valid`` ``(B, 1, H, W)`` bool, False where any channel took the fallback.
+
+    Raises:
+        DTypeError: non-float ``images`` / ``response``, or a non-bool ``mask``.
+        ShapeError: ``images`` not 5-D, ``response`` not ``(B, C, L)``-compatible, ``mask`` not broadcastable.
+        ExposureError: ``exposure`` missing, not ``(B, N)``, non-finite or not > 0.
+        ValueRangeError: NaN/Inf or out-of-[0, 1] ``images``, non-finite or negative ``response``.
+        ConfigError: unknown ``weights`` / ``weight_mode``.
+        DeviceError: inputs on different devices.
+
+    References:
+        O. Gallo and P. Sen, "Stack-Based Algorithms for HDR Capture and Reconstruction" (seed 002),
+        eq. 3.14-3.15.
+
+    Example:
+        >>> g = torch.linspace(0, 1, 256).expand(3, 256)
+        >>> z = torch.stack([torch.full((3, 2, 2), 0.2), torch.full((3, 2, 2), 0.4)]).unsqueeze(0)
+        >>> rad, valid = merge_linear(z, torch.tensor([[1.0, 2.0]]), g)
+        >>> rad[0, :, 0, 0], bool(valid.all())
+        (tensor([0.2000, 0.2000, 0.2000]), True)
+    """
+    lut, mask = check_merge_inputs(images, exposure, response, mask, weights, weight_mode)
+    return weighted_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode, mask=mask, log_domain=False)
+
+
+@register_op(
+    "merge.linear",
+    inputs=("images", "exposure", "response"),
+    optional_inputs=("mask",),
+    outputs=("radiance", "mask"),
+    function=merge_linear,
+    differentiable=True,
+    compilable=False,
+    deterministic=True,
+)
+class MergeLinear(HDROp):
+    """Linear-domain weighted-average radiance merge (module form of :func:`merge_linear`).
+
+    ``forward(images, exposure, response, mask=None) -> (radiance, valid)``; in a pipeline the ``valid`` output is
+    written to the ``mask`` key.
+
+    Example:
+        >>> op = MergeLinear(weights="opencv", weight_mode="mean")
+        >>> op.get_config()
+        {'weights': 'opencv', 'weight_mode': 'mean'}
+    """
+
+    def __init__(self, *, weights: str = "hat", weight_mode: str = "channel") -> None:
+        super().__init__()
+        check_choice(weights, "weights", MERGE_WEIGHTS)
+        check_choice(weight_mode, "weight_mode", MERGE_WEIGHT_MODES)
+        self.weights = weights
+        self.weight_mode = weight_mode
+        self._store_config(weights=weights, weight_mode=weight_mode)
+
+    def forward(
+        self, images: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return merge_linear(images, exposure, response, mask, weights=self.weights, weight_mode=self.weight_mode)

@@ -529,6 +529,7 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
     row: dict[str, Any] = {"op": op_label, "size": size, "batch": s.batch, "frames": s.frames, "note": NOTES.get(
         op_kind if op_kind != "pipeline" else "batch", "")}
     calls = make_calls(op_kind, s, colour_samples=args.colour_samples)
+    probes = [parallel_probe(args.threads)]
     for lib in LIBS:
         c = calls[lib]
         if isinstance(c, str):
@@ -553,6 +554,9 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
         theirs = row[lib].get("ms")
         row[key] = ours / theirs if ours and theirs else None
     row["peak_rss_mb_after"] = peak_rss_mb()
+    probes.append(parallel_probe(args.threads))
+    row["parallel_probe"] = probes
+    row["probe_ms_per_op"] = max(p[f"ms_per_op_{args.threads}_threads"] for p in probes)
     return row
 
 
@@ -594,7 +598,7 @@ def _fmt_ratio(v: float | None) -> str:
 
 def print_table(rows: list[dict[str, Any]]) -> None:
     head = ["op", "size", "torchhdr ms", "opencv ms", "colour-hdri ms", "ratio vs opencv", "ratio vs colour",
-            "target", "status"]
+            "target", "status", "probe ms/op"]
     lines = []
     for r in rows:
         tgt = r.get("target")
@@ -607,7 +611,7 @@ def print_table(rows: list[dict[str, Any]]) -> None:
             ttxt = f"<= {tgt['limit']:.1f}x opencv"
         lines.append([r["op"], r["size"], _fmt_ms(r["torchhdr"]), _fmt_ms(r["opencv"]), _fmt_ms(r["colour_hdri"]),
                       _fmt_ratio(r.get("ratio_opencv")), _fmt_ratio(r.get("ratio_colour")), ttxt,
-                      r.get("status") or "-"])
+                      r.get("status") or "-", f"{r['probe_ms_per_op']:.3f}"])
     widths = [max(len(h), *(len(ln[i]) for ln in lines)) if lines else len(h) for i, h in enumerate(head)]
 
     def fmt(cells):
@@ -620,6 +624,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         print(fmt(ln))
     print("ms: median of repeats after a warm-up; * = single run (one call took longer than --single-run-above).")
     print("ratio = torchhdr time / baseline time (< 1 means torchhdr is faster).")
+    print("probe ms/op: worst time of a tiny torch op with --threads threads, before/after the row (normally ~0.01-0.05;"
+          " >= 1 means other processes held the cores and the row's timings include waiting for them).")
     for op, note in NOTES.items():
         print(f"  {op}: {note}")
     errors = [(r["op"], r["size"], lib, r[lib]["error"]) for r in rows for lib in LIBS if r[lib].get("error")]

@@ -102,23 +102,24 @@ def test_calibrate_debevec_recovers_known_responses(which, request):
 
 
 def test_merge_psnr_mu_vs_opencv(noisy):
+    """The shipped ``merge_debevec`` pipeline and the OpenCV-parity defaults against OpenCV on the same stacks."""
+    from torchhdr.pipeline import Pipeline
+
     s = noisy
     cv = metrics.psnr_mu(s["cv_rad"], s["radiance"])
     rows = {}
-    # (1) OpenCV-parity defaults (70 grid samples, lambda 10, hat weights)
-    # (2) colour-hdri g_solve settings documented by calibrate_debevec (histogram sampling, 1000 samples, lambda 30)
-    configs = {"defaults": {}, "histogram1000": dict(sampling="histogram", samples=1000, smoothness=30.0)}
-    for name, kw in configs.items():
-        lut = calibration.calibrate_debevec(s["images"], s["exposure"], **kw)
-        rad, valid = merge.merge_debevec(s["images"], s["exposure"], lut)
-        assert rad.shape == s["radiance"].shape and bool(torch.isfinite(rad).all())
-        rows[name] = metrics.psnr_mu(rad, s["radiance"])
-    report = "\n".join(f"  {k:14s} {_fmt(v)} median {v.median():.2f} dB" for k, v in rows.items())
-    print(f"\nPSNR-mu per stack {s['names']}\n{report}\n  {'OpenCV':14s} {_fmt(cv)} median {cv.median():.2f} dB")
+    lut = calibration.calibrate_debevec(s["images"], s["exposure"])  # OpenCV-parity defaults: 70 grid, lambda 10
+    rows["defaults"] = metrics.psnr_mu(merge.merge_debevec(s["images"], s["exposure"], lut)[0], s["radiance"])
+    pipe = Pipeline.from_config("merge_debevec")
+    out = pipe({"images": s["images"], "exposure": s["exposure"]})
+    rad = out["radiance"]
+    assert rad.shape == s["radiance"].shape and bool(torch.isfinite(rad).all())
+    rows["pipeline"] = metrics.psnr_mu(rad, s["radiance"])
+    report = "\n".join(f"  {k:10s} {_fmt(v)} median {v.median():.2f} dB" for k, v in rows.items())
+    print(f"\nPSNR-mu per stack {s['names']}\n{report}\n  {'OpenCV':10s} {_fmt(cv)} median {cv.median():.2f} dB")
     for name, p in rows.items():
         assert bool((p >= MIN_PSNR_MU).all()), f"{name}: PSNR-mu {_fmt(p)} has stacks < {MIN_PSNR_MU} dB"
-    # defaults are the OpenCV settings: parity within 1 dB (measured: about 0.5 dB below OpenCV, whose merge weights
-    # differ from the hat at the ends of the range)
+    # the defaults are OpenCV's settings (same solver, hat vs OpenCV weights): parity within 1 dB
     assert abs(float(rows["defaults"].median() - cv.median())) < 1.0, report
-    best = rows["histogram1000"]
+    best = rows["pipeline"]
     assert best.median() >= cv.median(), f"median PSNR-mu {best.median():.2f} < OpenCV {cv.median():.2f} dB\n{report}"

@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from torchhdr.calibration.sampling import (
-    check_stack_fast,
     gather_samples,
     grid_points,
     sample_grid,
@@ -213,13 +212,3 @@ def test_histogram_errors():
         sample_histogram(torch.rand(1, 2, 3, 4, 4), levels=1)
 
 
-def test_check_stack_fast_same_errors_as_check_stack():
-    x = torch.rand(1, 2, 1, 3, 3)
-    assert check_stack_fast(x) is x
-    for val, match in [(float("inf"), "1 Inf"), (-0.5, ">= 0"), (1.5, "<= 1"), (float("nan"), "1 NaN")]:
-        y = x.clone()
-        y[0, 1, 0, 2, 2] = val
-        with pytest.raises(ValueRangeError, match=match):
-            check_stack_fast(y)
-        with value_checks(False):
-            check_stack_fast(y)  # value checks switched off

@@ -100,3 +100,16 @@ def test_check_mask_and_device():
     if torch.cuda.is_available():
         with pytest.raises(DeviceError):
             checks.check_same_device("a", a, "b", a.cuda())
+
+
+def test_check_stack_one_pass_scan_reports_like_the_full_checks():
+    x = torch.rand(1, 2, 1, 3, 3)
+    assert checks.check_stack(x) is x
+    assert checks.check_stack(x.to(memory_format=torch.channels_last_3d)) is not None
+    for val, match in [(float("inf"), "1 Inf"), (-0.5, ">= 0"), (1.5, "<= 1"), (float("nan"), "1 NaN")]:
+        y = x.clone()
+        y[0, 1, 0, 2, 2] = val
+        with pytest.raises(ValueRangeError, match=match):
+            checks.check_stack(y)
+        with checks.value_checks(False):
+            checks.check_stack(y)  # value checks switched off

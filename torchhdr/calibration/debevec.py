@@ -28,11 +28,12 @@ from ..core.checks import (
     check_positive,
     check_range,
     check_same_device,
+    check_stack,
 )
 from ..core.errors import ExposureError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..merge.weights import weights_hat
-from .sampling import check_stack_fast, gather_samples, sample_grid, sample_histogram, sample_random
+from .sampling import gather_samples, sample_grid, sample_histogram, sample_random
 
 __all__ = [
     "DEBEVEC_WEIGHTS",
@@ -402,7 +403,7 @@ def calibrate_debevec(
         torch.Size([1, 3, 256])
     """
     _check_args(samples, sampling, smoothness, levels, weights, seed)
-    check_stack_fast(images)
+    check_stack(images)
     b, n = images.shape[:2]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")

@@ -18,10 +18,10 @@ import math
 
 import torch
 
-from ..core.checks import check_float, check_int, check_ndim, check_stack, check_tensor, value_checks_enabled
+from ..core.checks import check_int, check_stack, check_tensor
 from ..core.errors import ConfigError, DTypeError, ShapeError
 
-__all__ = ["check_stack_fast", "grid_points", "sample_grid", "sample_random", "gather_samples", "sample_histogram"]
+__all__ = ["grid_points", "sample_grid", "sample_random", "gather_samples", "sample_histogram"]
 
 
 def grid_points(height: int, width: int, *, samples: int = 70) -> tuple[torch.Tensor, torch.Tensor]:
@@ -213,7 +213,7 @@ def sample_histogram(images: torch.Tensor, *, samples: int = 1000, levels: int =
         >>> z.shape
         torch.Size([1, 100, 3, 3])
     """
-    check_stack_fast(images)
+    check_stack(images)
     check_int(samples, "samples", minimum=2)
     check_int(levels, "levels", minimum=2)
     b, n, c, h, w = images.shape
@@ -247,31 +247,6 @@ def sample_histogram(images: torch.Tensor, *, samples: int = 1000, levels: int =
     pick = torch.where((hi > 0) & (d_lo <= d_hi), lo, hi)
     vals = pick.to(images.dtype) / (levels - 1)
     return vals.reshape(b, n, c, samples).permute(0, 3, 1, 2).contiguous()
-
-
-def check_stack_fast(images: torch.Tensor, name: str = "images") -> torch.Tensor:
-    """:func:`torchhdr.core.checks.check_stack` with one ``aminmax`` pass instead of separate finite/range scans.
-
-    NaN propagates through ``aminmax`` and Inf shows in the extremes, so ``0 <= min <= max <= 1`` proves the stack
-    finite and in range; only when it fails does the full check run, to raise its detailed error.
-    """
-    check_float(images, name)
-    check_ndim(images, 5, name, "(B, N, C, H, W)")
-    if images.shape[1] < 1:
-        raise ShapeError(f"{name}: expected at least one frame (N >= 1), got shape {tuple(images.shape)}")
-    if value_checks_enabled() and images.numel():
-        lo, hi = torch.stack(torch.aminmax(_memory_order(images))).tolist()
-        if not (0.0 <= lo and hi <= 1.0):
-            check_stack(images, name)
-    return images
-
-
-def _memory_order(x: torch.Tensor) -> torch.Tensor:
-    """``x`` permuted so that its dims follow memory order (a contiguous view for e.g. channels-last tensors), so
-    whole-tensor reductions run at contiguous speed; ``x`` itself when no permutation is contiguous."""
-    order = sorted(range(x.dim()), key=lambda d: (-x.stride(d), -x.shape[d]))
-    y = x.permute(order)
-    return y if y.is_contiguous() else x
 
 
 def _check_5d(images: torch.Tensor) -> None:

@@ -12,7 +12,8 @@ def test_weights_and_shapes(dtype, device, generator):
     assert y.shape == (2, 1, 4, 5) and y.dtype == dtype and y.device == x.device
     wr, wg, wb = LUMINANCE_WEIGHTS["rec709"]
     torch.testing.assert_close(y, wr * x[:, 0:1] + wg * x[:, 1:2] + wb * x[:, 2:3])
-    assert sum(LUMINANCE_WEIGHTS["rec709"]) == pytest.approx(1.0) and sum(LUMINANCE_WEIGHTS["bt601"]) == pytest.approx(1.0)
+    for name in ("rec709", "bt601"):
+        assert sum(LUMINANCE_WEIGHTS[name]) == pytest.approx(1.0)
     torch.testing.assert_close(luminance(torch.ones_like(x)), torch.ones_like(y))  # white stays 1
     stack = torch.rand(2, 4, 3, 4, 5, generator=generator).to(dtype=dtype, device=device)
     ys = luminance(stack)
@@ -44,7 +45,8 @@ def test_linear_and_differentiable():
 @pytest.mark.parametrize(
     "x, kw, err, msg",
     [
-        (torch.rand(3, 4, 4), {}, ShapeError, r"expected a \(B, C, H, W\) or \(B, N, C, H, W\) tensor, got shape \(3, 4, 4\)"),
+        (torch.rand(3, 4, 4), {}, ShapeError,
+         r"expected a \(B, C, H, W\) or \(B, N, C, H, W\) tensor, got shape \(3, 4, 4\)"),
         (torch.rand(1, 2, 4, 4), {}, ShapeError, r"expected 1 or 3 channels \(dim -3\), got 2"),
         (torch.ones(1, 3, 2, 2, dtype=torch.uint8), {}, DTypeError, "floating-point"),
         (torch.rand(1, 3, 2, 2), {"weights": "rec2020"}, ConfigError, "weights: expected one of 'rec709', 'bt601'"),

@@ -8,7 +8,7 @@ from torchhdr.core.errors import ConfigError, DTypeError
 
 def test_srgb_matches_kornia_and_round_trips(dtype, device):
     x = torch.linspace(0, 1, 3 * 1001, dtype=dtype, device=device).view(1, 3, 1001, 1)
-    tol = dict(rtol=0, atol=1e-12) if dtype == torch.float64 else dict(rtol=0, atol=1e-6)
+    tol = {"rtol": 0, "atol": 1e-12} if dtype == torch.float64 else {"rtol": 0, "atol": 1e-6}
     torch.testing.assert_close(linear_to_srgb(x), kornia.color.linear_rgb_to_rgb(x), **tol)
     torch.testing.assert_close(srgb_to_linear(x), kornia.color.rgb_to_linear_rgb(x), **tol)
     torch.testing.assert_close(srgb_to_linear(linear_to_srgb(x)), x, **tol)

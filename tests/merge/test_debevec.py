@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchhdr.merge import MergeDebevec, merge_debevec
 from torchhdr.core.errors import ConfigError
+from torchhdr.merge import MergeDebevec, merge_debevec
 
 from .conftest import to_torch_stack
 from .test_engine import naive_merge, random_stack
@@ -100,7 +100,9 @@ def test_gradcheck_images_and_response():
     lut = (torch.linspace(0.05, 1, 6, dtype=torch.float64) ** 2).expand(3, 6).clone().requires_grad_(True)
     exposure = torch.tensor([[0.5, 2.0]], dtype=torch.float64)
     for mode in ("channel", "mean"):
-        fn = lambda z, g: merge_debevec(z, exposure, g, weight_mode=mode)[0]  # noqa: E731
+        def fn(z, g, mode=mode):
+            return merge_debevec(z, exposure, g, weight_mode=mode)[0]
+
         assert torch.autograd.gradcheck(fn, (images, lut), eps=1e-6, atol=1e-8)
 
 

@@ -149,7 +149,7 @@ def test_mask_excludes_frames(kind, weight_mode, device):
     # a 4-D (B, 1, H, W) mask applies to every frame
     m4 = torch.ones(2, 1, 4, 6, dtype=torch.bool, device=device)
     m4[:, :, 0, 0] = False
-    rad4, valid4 = MERGES[kind](images, exposure, lut, m4, weight_mode=weight_mode)
+    _, valid4 = MERGES[kind](images, exposure, lut, m4, weight_mode=weight_mode)
     assert not bool(valid4[:, 0, 0, 0].any()) and int((~valid4).sum()) == 2
 
 
@@ -170,7 +170,7 @@ def test_block_seams_do_not_matter(kind, monkeypatch):
     images, exposure, lut = random_stack(b=2, n=3, h=9, w=5)
     images[:, :, :, 4, 2] = 1.0
     ref = MERGES[kind](images, exposure, lut)
-    monkeypatch.setattr(_engine, "_CPU_BLOCK", 2 * 3 * 5 * 2)  # two rows per block
+    monkeypatch.setattr(_engine, "_CPU_BLOCK", 2 * 3 * 5 * 2)  # two rows per block and thread: several blocks
     out = MERGES[kind](images, exposure, lut)
     torch.testing.assert_close(out[0], ref[0], rtol=0, atol=0)
     assert torch.equal(out[1], ref[1])
@@ -252,7 +252,8 @@ def _bad_cases():
         ((images, exposure, lut, torch.ones(1, 2, 1, 2, 2, dtype=torch.bool)), {}, ShapeError,
          r"mask: expected a shape broadcastable to \(1, 3, 3, 2, 2\)"),
         ((images, exposure, lut), {"weights": "tent"}, ConfigError, "weights: expected one of 'hat', 'opencv'"),
-        ((images, exposure, lut), {"weight_mode": "max"}, ConfigError, "weight_mode: expected one of 'channel', 'mean'"),
+        ((images, exposure, lut), {"weight_mode": "max"}, ConfigError,
+         "weight_mode: expected one of 'channel', 'mean'"),
     ]
 
 

@@ -61,7 +61,9 @@ def test_gradcheck_images_and_response():
     lut = (torch.linspace(0.05, 1, 6, dtype=torch.float64) ** 2).expand(3, 6).clone().requires_grad_(True)
     exposure = torch.tensor([[0.5, 2.0]], dtype=torch.float64)
     for mode in ("channel", "mean"):
-        fn = lambda z, g: merge_linear(z, exposure, g, weight_mode=mode)[0]  # noqa: E731
+        def fn(z, g, mode=mode):
+            return merge_linear(z, exposure, g, weight_mode=mode)[0]
+
         assert torch.autograd.gradcheck(fn, (images, lut), eps=1e-6, atol=1e-8)
 
 

@@ -62,7 +62,8 @@ def test_black_pixels_and_all_zero_images(dtype):
     for gamma in ("srgb", 2.2, None):
         out = tonemap_reinhard2002(x, gamma=gamma)
         assert bool(torch.isfinite(out).all())
-        assert torch.equal(out[0, :, 0, 0], torch.zeros(3, dtype=dtype)) and torch.equal(out[1], torch.zeros_like(out[1]))
+        assert torch.equal(out[0, :, 0, 0], torch.zeros(3, dtype=dtype))
+        assert torch.equal(out[1], torch.zeros_like(out[1]))
     tiny = torch.full((1, 3, 4, 4), 1e-30, dtype=torch.float32)
     tiny[..., 0, 0] = 0
     out = tonemap_reinhard2002(tiny, gamma=None)
@@ -120,7 +121,7 @@ def test_batched_equals_per_item_and_blocks(generator, monkeypatch):
 def test_gradcheck_and_half(generator):
     x = (torch.rand(1, 3, 3, 3, generator=generator, dtype=torch.float64) * 5 + 0.1).requires_grad_(True)
     for gamma in (None, "srgb"):
-        assert torch.autograd.gradcheck(lambda t: tonemap_reinhard2002(t, gamma=gamma, white=math.inf), (x,))
+        assert torch.autograd.gradcheck(lambda t, g=gamma: tonemap_reinhard2002(t, gamma=g, white=math.inf), (x,))
     assert torch.autograd.gradcheck(lambda t: tonemap_reinhard2002(t, gamma=None), (x,))
     h = tonemap_reinhard2002(x.detach().half())
     assert h.dtype == torch.float16 and bool(torch.isfinite(h).all())
@@ -174,11 +175,13 @@ def test_memorial_radiance_end_to_end(data_dir):
         (torch.rand(1, 2, 4, 4), {}, ShapeError, "radiance: expected 1 or 3 channels, got 2"),
         (torch.ones(1, 3, 2, 2, dtype=torch.int32), {}, DTypeError, "radiance: expected a floating-point"),
         (torch.full((1, 3, 2, 2), float("nan")), {}, ValueRangeError, "radiance: expected finite values, got 12 NaN"),
-        (torch.full((1, 3, 2, 2), float("inf")), {}, ValueRangeError, "radiance: expected finite values, got 0 NaN and 12 Inf"),
+        (torch.full((1, 3, 2, 2), float("inf")), {}, ValueRangeError,
+         "radiance: expected finite values, got 0 NaN and 12 Inf"),
         (-torch.rand(1, 3, 2, 2) - 0.1, {}, ValueRangeError, r"radiance: expected values >= 0.0"),
         (torch.rand(1, 3, 2, 2), {"key": 0}, ConfigError, "key: expected a finite number > 0"),
         (torch.rand(1, 3, 2, 2), {"white": -1.0}, ConfigError, "white: expected None, a number > 0 or inf"),
-        (torch.rand(1, 3, 2, 2), {"gamma": "rec709"}, ConfigError, "gamma: expected 'srgb', a finite number > 0 or None"),
+        (torch.rand(1, 3, 2, 2), {"gamma": "rec709"}, ConfigError,
+         "gamma: expected 'srgb', a finite number > 0 or None"),
         (torch.rand(1, 3, 2, 2), {"delta": -1e-3}, ConfigError, "delta: expected a finite number >= 0"),
     ],
 )

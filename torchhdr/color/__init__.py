@@ -6,11 +6,11 @@ from .transfer import gamma_decode, gamma_encode, linear_to_srgb, srgb_to_linear
 
 __all__ = [
     "LUMINANCE_WEIGHTS",
+    "exp_radiance",
+    "gamma_decode",
+    "gamma_encode",
+    "linear_to_srgb",
+    "log_radiance",
     "luminance",
     "srgb_to_linear",
-    "linear_to_srgb",
-    "gamma_encode",
-    "gamma_decode",
-    "log_radiance",
-    "exp_radiance",
 ]

@@ -6,7 +6,7 @@ import torch
 
 from ..core.checks import check_float, check_positive
 
-__all__ = ["log_radiance", "exp_radiance"]
+__all__ = ["exp_radiance", "log_radiance"]
 
 
 def log_radiance(radiance: torch.Tensor, *, floor: float | None = None) -> torch.Tensor:

@@ -14,7 +14,7 @@ import torch
 
 from ..core.checks import check_float, check_positive
 
-__all__ = ["srgb_to_linear", "linear_to_srgb", "gamma_encode", "gamma_decode"]
+__all__ = ["gamma_decode", "gamma_encode", "linear_to_srgb", "srgb_to_linear"]
 
 _SRGB_DECODE_KNEE = 0.04045  # encoded value where the linear segment ends
 _SRGB_ENCODE_KNEE = 0.0031308  # linear value where the linear segment ends

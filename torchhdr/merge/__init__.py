@@ -8,12 +8,12 @@ from .weights import MERGE_WEIGHTS, merge_weights, weight_floor, weights_hat, we
 __all__ = [
     "MERGE_WEIGHTS",
     "MERGE_WEIGHT_MODES",
+    "MergeDebevec",
+    "MergeLinear",
+    "merge_debevec",
+    "merge_linear",
     "merge_weights",
     "weight_floor",
     "weights_hat",
     "weights_opencv",
-    "merge_debevec",
-    "MergeDebevec",
-    "merge_linear",
-    "MergeLinear",
 ]

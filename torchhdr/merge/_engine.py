@@ -6,8 +6,8 @@ Both merges estimate, per pixel and channel, ``E = sum_n w_n f(g(Z_n) / t_n) / s
 * the inverse response divided by each exposure time, ``g / t_n``, and its level-to-level slope are precomputed as
   small per-frame tables ``(N, B, C, L)``, so ``g(Z_n) / t_n`` (linear interpolation between levels) costs one
   truncation and two gathers per value, and ``- ln t_n`` needs no pass of its own;
-* the image is processed in blocks of rows (about 2^18 values on CPU, whole images on GPU) so that every temporary
-  stays in cache; the blocks are written into preallocated outputs (autograd records the slice copies, so the
+* the image is processed in blocks of rows (about 2^17 values per CPU thread, whole images on GPU) so that every
+  temporary stays in cache; the blocks are written into preallocated outputs (autograd records the slice copies, so the
   result stays differentiable);
 * nothing of size ``(B, N, C, H, W)`` is materialised beyond the input itself.
 
@@ -23,14 +23,13 @@ ignores masks (it is a last resort and the pixel is flagged). ``valid`` is False
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
 
 from ..core.checks import (
     check_choice,
-    check_float,
-    check_ndim,
     check_exposure,
     check_mask,
     check_range,
@@ -47,27 +46,12 @@ __all__ = ["MERGE_WEIGHT_MODES", "check_merge_inputs", "weighted_merge"]
 #: how per-channel weights are combined: ``"channel"`` (each channel its own) or ``"mean"`` (OpenCV: shared mean)
 MERGE_WEIGHT_MODES = ("channel", "mean")
 
-#: values per block on CPU (keeps the ~15 live temporaries of a block inside L2/L3 cache)
-_CPU_BLOCK = 1 << 18
+#: values per block and CPU thread (keeps the ~15 live temporaries of a block in cache; measured best of 2^16..2^22
+#: on a 2-core Sapphire Rapids VM). Scaling with the thread count keeps the per-thread share constant and halves
+#: the number of OpenMP parallel regions with 2 threads, which matters when the cores are oversubscribed.
+_CPU_BLOCK = 1 << 17
 #: values per block on accelerators (one block per image in practice: launch overhead dominates there)
 _GPU_BLOCK = 1 << 28
-
-
-def check_stack_fast(images: torch.Tensor, name: str = "images") -> torch.Tensor:
-    """:func:`~torchhdr.core.checks.check_stack` with a one-pass value scan.
-
-    The free shape / dtype checks run as usual; the NaN / Inf / [0, 1] scan is a single ``aminmax`` (NaN
-    propagates into both ends), about 15x cheaper than ``isfinite`` + ``min`` + ``max`` on CPU. Only when that scan
-    fails does the full check run, to raise its detailed message.
-    """
-    check_float(images, name)
-    check_ndim(images, 5, name, "(B, N, C, H, W)")
-    if images.shape[1] < 1 or not value_checks_enabled() or images.numel() == 0:
-        return check_stack(images, name) if images.shape[1] < 1 else images
-    lo, hi = torch.aminmax(images)
-    if not (bool(lo >= 0.0) and bool(hi <= 1.0)):
-        check_stack(images, name)  # raises the detailed error
-    return images
 
 
 def check_merge_inputs(
@@ -79,7 +63,7 @@ def check_merge_inputs(
     weight_mode: str,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Validate the merge inputs; returns the response expanded to ``(B, C, L)`` and the mask (or None)."""
-    check_stack_fast(images, "images")
+    check_stack(images, "images")  # one aminmax pass for NaN / Inf / [0, 1]
     check_choice(weights, "weights", MERGE_WEIGHTS)
     check_choice(weight_mode, "weight_mode", MERGE_WEIGHT_MODES)
     b, n, c, h, w = images.shape
@@ -99,7 +83,7 @@ def check_merge_inputs(
 def _is_row_major(x: torch.Tensor) -> bool:
     """True when the strides of the non-singleton dims decrease (slices of such a tensor give dense results)."""
     strides = [st for st, sz in zip(x.stride(), x.shape) if sz > 1]
-    return all(a >= bb for a, bb in zip(strides, strides[1:])) and (not strides or strides[-1] == 1)
+    return all(a >= bb for a, bb in itertools.pairwise(strides)) and (not strides or strides[-1] == 1)
 
 
 def _opencv_level_weights(z: torch.Tensor) -> torch.Tensor:
@@ -159,7 +143,7 @@ def weighted_merge(
     is_long = torch.nn.functional.one_hot(exposure.argmax(dim=1), n_frames).to(dt)
     tab_short = tab[short_idx, torch.arange(b, device=dev)]  # (B, C, L)
     mid = 0.5 * (n_levels - 1)
-    m0 = int(math.floor(mid))
+    m0 = math.floor(mid)
     m1 = min(m0 + 1, n_levels - 1)
     sat_threshold = (tab_short[..., m0] + (mid - m0) * (tab_short[..., m1] - tab_short[..., m0])).view(b, c, 1, 1)
 
@@ -179,7 +163,7 @@ def weighted_merge(
         images = images.contiguous()
 
     if block is None:
-        block = _CPU_BLOCK if dev.type == "cpu" else _GPU_BLOCK
+        block = _CPU_BLOCK * max(1, torch.get_num_threads()) if dev.type == "cpu" else _GPU_BLOCK
     rows = max(1, block // max(1, b * c * w))
 
     for r0 in range(0, h, rows):
@@ -221,7 +205,8 @@ def weighted_merge(
         if log_domain:
             est = torch.exp(est.clamp_max(log_max))
         # 1.0 where the channel has an informative frame, else 0.0 (float flags: bool ops are slow on CPU)
-        informative = (wmax.sub_(floor) if wmax is not None else wsum.clone()).sign_().clamp_min_(0.0)
+        flags = wmax.sub_(floor) if wmax is not None else wsum.detach().clone()
+        informative = flags.sign_().clamp_min_(0.0)
         saturated_side = fb_short.detach().sub(sat_threshold).sign_().add_(1.0).clamp_max_(1.0)
         fallback = torch.lerp(fb_long, fb_short, saturated_side)
         if write_direct:

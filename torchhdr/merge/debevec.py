@@ -9,7 +9,7 @@ from ..core.registry import HDROp, register_op
 from ._engine import MERGE_WEIGHT_MODES, check_merge_inputs, weighted_merge
 from .weights import MERGE_WEIGHTS
 
-__all__ = ["merge_debevec", "MergeDebevec"]
+__all__ = ["MergeDebevec", "merge_debevec"]
 
 
 def merge_debevec(

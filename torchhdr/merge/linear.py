@@ -9,7 +9,7 @@ from ..core.registry import HDROp, register_op
 from ._engine import MERGE_WEIGHT_MODES, check_merge_inputs, weighted_merge
 from .weights import MERGE_WEIGHTS
 
-__all__ = ["merge_linear", "MergeLinear"]
+__all__ = ["MergeLinear", "merge_linear"]
 
 
 def merge_linear(
@@ -34,8 +34,8 @@ def merge_linear(
     Saturation safety: a channel with no informative frame (weight above the clip floor: ``0 < Z < 1`` for the
     hat, 8-bit levels 1..254 for ``"opencv"``; masked-out frames never count) is not estimated: it takes
     ``g(Z) / t`` of the shortest exposure if that frame's value is ``>= 0.5`` (saturated side) and of the longest
-    exposure otherwise (black side), and ``valid`` is False there. With ``weight_mode="mean"`` the weights are shared across
-    channels (as OpenCV does) but this test is still made per channel, so a channel clipped in every frame falls
+    exposure otherwise (black side), and ``valid`` is False there. With ``weight_mode="mean"`` the weights are shared
+    across channels (as OpenCV does) but this test is still made per channel, so a channel clipped in every frame falls
     back even when the other channels are well exposed. Outputs are finite and >= 0.
 
     Args:

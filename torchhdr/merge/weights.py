@@ -12,7 +12,7 @@ import torch
 
 from ..core.checks import check_choice, check_float
 
-__all__ = ["MERGE_WEIGHTS", "weights_hat", "weights_opencv", "merge_weights", "weight_floor"]
+__all__ = ["MERGE_WEIGHTS", "merge_weights", "weight_floor", "weights_hat", "weights_opencv"]
 
 #: names accepted by :func:`merge_weights` and the ``weights=`` argument of the merges
 MERGE_WEIGHTS = ("hat", "opencv")

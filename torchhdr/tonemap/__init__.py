@@ -3,4 +3,4 @@
 from .gamma import TonemapGamma, tonemap_gamma
 from .reinhard import TonemapReinhard2002, reinhard2002_statistics, tonemap_reinhard2002
 
-__all__ = ["tonemap_reinhard2002", "reinhard2002_statistics", "TonemapReinhard2002", "tonemap_gamma", "TonemapGamma"]
+__all__ = ["TonemapGamma", "TonemapReinhard2002", "reinhard2002_statistics", "tonemap_gamma", "tonemap_reinhard2002"]

@@ -1,4 +1,4 @@
-"""Shared pieces of the tone mappers: fast input validation, the display-encoding argument, block iteration."""
+"""Shared pieces of the tone mappers: the display-encoding argument and block iteration."""
 
 from __future__ import annotations
 
@@ -7,29 +7,13 @@ import math
 import torch
 
 from ..color.transfer import gamma_encode, linear_to_srgb
-from ..core.checks import check_float, check_image, check_ndim, value_checks_enabled
 from ..core.errors import ConfigError
 
-__all__ = ["check_radiance", "check_gamma", "encode_display", "row_blocks"]
+__all__ = ["check_gamma", "encode_display", "row_blocks"]
 
-#: values per block of rows on CPU (temporaries stay in cache); accelerators take whole images
+#: values per block of rows and CPU thread (temporaries stay in cache); accelerators take whole images
 _CPU_BLOCK = 1 << 17
 _GPU_BLOCK = 1 << 28
-
-
-def check_radiance(radiance: torch.Tensor, name: str = "radiance") -> torch.Tensor:
-    """:func:`~torchhdr.core.checks.check_image` (float, ``(B, C, H, W)``, finite, >= 0) with a one-pass scan.
-
-    The NaN / Inf / negativity scan is one ``aminmax`` (NaN propagates into both ends); only when it fails does the
-    full check run, to raise its detailed message.
-    """
-    check_float(radiance, name)
-    check_ndim(radiance, 4, name, "(B, C, H, W)")
-    if value_checks_enabled() and radiance.numel():
-        lo, hi = torch.aminmax(radiance)
-        if not (bool(lo >= 0.0) and bool(hi <= torch.finfo(radiance.dtype).max)):
-            check_image(radiance, name)  # raises the detailed error
-    return radiance
 
 
 def check_gamma(gamma: object, name: str = "gamma") -> str | float | None:
@@ -54,7 +38,7 @@ def row_blocks(x: torch.Tensor, values_per_row: int, block: int | None = None):
     """Yield ``(r0, r1)`` row ranges of about ``block`` values (``values_per_row`` values per image row)."""
     h = x.shape[-2]
     if block is None:
-        block = _CPU_BLOCK if x.device.type == "cpu" else _GPU_BLOCK
+        block = _CPU_BLOCK * max(1, torch.get_num_threads()) if x.device.type == "cpu" else _GPU_BLOCK
     rows = max(1, block // max(1, values_per_row))
     for r0 in range(0, h, rows):
         yield r0, min(h, r0 + rows)

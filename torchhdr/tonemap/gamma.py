@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import torch
 
-from ..core.checks import check_positive
+from ..core.checks import check_image, check_positive
 from ..core.errors import ConfigError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
-from ._common import check_gamma, check_radiance, encode_display, row_blocks
+from ._common import check_gamma, encode_display, row_blocks
 
-__all__ = ["tonemap_gamma", "TonemapGamma"]
+__all__ = ["TonemapGamma", "tonemap_gamma"]
 
 
 def _check_exposure_arg(exposure: object) -> float | str:
@@ -52,8 +52,8 @@ def tonemap_gamma(
     """
     exposure_v = _check_exposure_arg(exposure)
     gamma_v = check_gamma(gamma, "gamma")
-    check_radiance(radiance, "radiance")
-    b, c, h, w = radiance.shape
+    check_image(radiance, "radiance")  # float, 4-D, one aminmax pass for NaN / Inf / negatives
+    b, c, _, w = radiance.shape
     dt = accum_dtype(radiance.dtype)
     ldr = torch.empty_like(radiance, memory_format=torch.contiguous_format)
     if radiance.numel() == 0:

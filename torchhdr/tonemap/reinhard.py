@@ -7,13 +7,13 @@ import math
 import torch
 
 from ..color.luminance import luminance
-from ..core.checks import check_positive
+from ..core.checks import check_image, check_positive
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
-from ._common import check_gamma, check_radiance, encode_display, row_blocks
+from ._common import check_gamma, encode_display, row_blocks
 
-__all__ = ["tonemap_reinhard2002", "reinhard2002_statistics", "TonemapReinhard2002"]
+__all__ = ["TonemapReinhard2002", "reinhard2002_statistics", "tonemap_reinhard2002"]
 
 
 def _check_white(white: object) -> float | None:
@@ -105,7 +105,7 @@ def tonemap_reinhard2002(
     white_v = _check_white(white)
     gamma_v = check_gamma(gamma, "gamma")
     delta_v = check_positive(delta, "delta", allow_zero=True)
-    check_radiance(radiance, "radiance")
+    check_image(radiance, "radiance")  # float, 4-D, one aminmax pass for NaN / Inf / negatives
     b, c, h, w = radiance.shape
     if c not in (1, 3):
         raise ShapeError(f"radiance: expected 1 or 3 channels, got {c} in shape {tuple(radiance.shape)}")

@@ -1,20 +1,11 @@
-"""Fixtures for tests/calibration: single-threaded (the suite shares 2 CPU cores) and the real frobisher stack."""
+"""Fixtures for tests/calibration: the real frobisher stack."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from ..conftest import need
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 @pytest.fixture(scope="session")

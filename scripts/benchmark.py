@@ -525,6 +525,9 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
+CONTENDED_MS = 1.0  # probe ms per tiny op at or above which a row counts as measured under contention
+
+
 def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str, Any]:
     row: dict[str, Any] = {"op": op_label, "size": size, "batch": s.batch, "frames": s.frames, "note": NOTES.get(
         op_kind if op_kind != "pipeline" else "batch", "")}
@@ -557,6 +560,7 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
     probes.append(parallel_probe(args.threads))
     row["parallel_probe"] = probes
     row["probe_ms_per_op"] = max(p[f"ms_per_op_{args.threads}_threads"] for p in probes)
+    row["contended"] = row["probe_ms_per_op"] >= CONTENDED_MS
     return row
 
 
@@ -569,6 +573,7 @@ def evaluate_targets(rows: list[dict[str, Any]]) -> None:
                 a, b = r[lib].get("ms"), base[lib].get("ms")
                 r[lib]["scaling_vs_B1"] = a / b if a and b else None
             r["scaling_vs_B1"] = r["torchhdr"].get("scaling_vs_B1")
+            r["contended"] = r["contended"] or base["contended"]  # the ratio is only as clean as both rows
         tgt = target_for(r["op"], r["size"])
         if tgt is None:
             r["target"] = None
@@ -578,6 +583,8 @@ def evaluate_targets(rows: list[dict[str, Any]]) -> None:
         value = r.get(key)
         r["target"] = {"metric": key, "limit": limit, "value": value}
         r["status"] = "n/a" if value is None else ("PASS" if value <= limit else "MISS")
+        if value is not None and r["contended"]:
+            r["status"] += " (contended)"  # not a verdict: rerun on a quiet machine
 
 
 def _fmt_probe(probe: dict[str, float]) -> str:
@@ -624,8 +631,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         print(fmt(ln))
     print("ms: median of repeats after a warm-up; * = single run (one call took longer than --single-run-above).")
     print("ratio = torchhdr time / baseline time (< 1 means torchhdr is faster).")
-    print("probe ms/op: worst time of a tiny torch op with --threads threads, before/after the row (normally ~0.01-0.05;"
-          " >= 1 means other processes held the cores and the row's timings include waiting for them).")
+    print("probe ms/op: worst time of a tiny torch op with --threads threads, before/after the row (normally"
+          " ~0.01-0.05; >= 1 means other processes held the cores and the row's timings include waiting for them).")
     for op, note in NOTES.items():
         print(f"  {op}: {note}")
     errors = [(r["op"], r["size"], lib, r[lib]["error"]) for r in rows for lib in LIBS if r[lib].get("error")]
@@ -640,7 +647,8 @@ def main(argv: list[str] | None = None) -> int:
                                                  f"--quick: {QUICK_SIZES})")
     p.add_argument("--frames", type=int, default=3, help="frames per stack N (default 3)")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats after the warm-up (default 5; --quick 1)")
-    p.add_argument("--threads", type=int, default=2, help="threads for torch, OpenCV and BLAS (default 2)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="threads for torch and OpenCV, and BLAS unless --blas-threads (default 2)")
     p.add_argument("--blas-threads", type=int, default=None,
                    help="threads of numpy's BLAS (colour-hdri's least squares; default --threads, --quick: 1). "
                         "OpenBLAS with several threads on a busy machine can be many times slower than with one")

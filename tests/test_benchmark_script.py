@@ -114,7 +114,8 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
         assert math.isclose(r["ratio_colour"], r["torchhdr"]["ms"] / r["colour_hdri"]["ms"], rel_tol=1e-9)
         if r["target"] is not None:
             value, limit = r["target"]["value"], r["target"]["limit"]
-            assert r["status"] == ("PASS" if value <= limit else "MISS")
+            verdict = "PASS" if value <= limit else "MISS"
+            assert r["status"] == (f"{verdict} (contended)" if r["contended"] else verdict)
     # every merger produced radiance close to the ground truth (scale-invariant log2 error, in stops), so the
     # timings compare comparable work; the threshold is loose since 8-bit data and calibration limit accuracy
     for r in rows:

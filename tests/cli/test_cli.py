@@ -109,7 +109,7 @@ def test_calibrate_writes_csv_and_plot(memorial, tmp_path):
     rows = [list(map(float, ln.split(","))) for ln in csv.read_text().splitlines()]
     g = torch.tensor(rows)
     assert g.shape == (256, 3)
-    assert torch.allclose(g[128], torch.ones(3), atol=0.05)  # scaled to 1 at mid-grey
+    assert torch.allclose(g[128], torch.ones(3, dtype=g.dtype), atol=1e-6)  # scaled to 1 at mid-grey (level 128)
     assert (g[1:] >= g[:-1]).all()  # monotone
     assert read_image(plot).shape[0] == 3
 

@@ -270,13 +270,13 @@ def plot_response(path: pathlib.Path, response: torch.Tensor, title: str = "") -
         d.line([m - 4, y, m, y], fill="black")
         d.text((4, y - 6), f"1e{k}", fill="black")
     for t in range(0, 6):
-        x = m + t / 5 * (w - m - m // 2 - m)
+        x = m + t / 5 * (w - m - m // 2)
         d.line([x, h - m, x, h - m + 4], fill="black")
         d.text((x - 8, h - m + 8), f"{t / 5:.1f}", fill="black")
     d.text((w // 2 - 60, h - 24), "pixel value z", fill="black")
     d.text((m, 8), title or "inverse response g(z) (log scale)", fill="black")
     colours = ["red", "green", "blue"] if c == 3 else ["black"] * c
-    xs = m + np.linspace(0, 1, n_levels) * (w - m - m // 2 - m)
+    xs = m + np.linspace(0, 1, n_levels) * (w - m - m // 2)
     for ch in range(c):
         ys = (h - m) - (lg[ch] - lo) / (hi - lo) * (h - m - m // 2)
         d.line(list(zip(xs.tolist(), ys.tolist())), fill=colours[ch], width=2)
@@ -306,7 +306,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     # OpenCV's convention: linear inverse response scaled to 1 at mid-grey
     from ..calibration.response import ResponseLUT
 
-    response = ResponseLUT(response.unsqueeze(0)).normalized(0.5).lut[0]
+    levels = response.shape[-1]
+    response = ResponseLUT(response.unsqueeze(0)).normalized((levels // 2) / (levels - 1)).lut[0]  # g(128) = 1
     write_response_csv(pathlib.Path(args.out), response, delimiter=args.delimiter)
     if args.plot:
         plot_response(pathlib.Path(args.plot), response, title=f"{args.method}: {pathlib.Path(args.stack).name}")

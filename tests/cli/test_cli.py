@@ -139,3 +139,35 @@ def test_console_script_runs(tmp_path):
     exe = shutil.which("torchhdr") or str(pathlib.Path(sys.executable).with_name("torchhdr"))
     res = subprocess.run([exe, "--version"], capture_output=True, text=True)
     assert res.returncode == 0 and "torchhdr" in res.stdout
+
+
+def test_run_isolates_a_stack_that_fails_inside_the_pipeline(tmp_path):
+    """Same-size stacks run as one batch; when the batch fails inside the pipeline it is retried stack by stack, so
+    only the culprit is reported and the others are still written."""
+    from torchhdr.cli.main import run_stacks
+    from torchhdr.core.errors import ValueRangeError
+
+    class Picky(torch.nn.Module):  # a stand-in pipeline that refuses stacks whose first pixel is dark
+        outputs = ["radiance"]
+        last_timings: list = []
+
+        def forward(self, sample, return_all=False):
+            if bool((sample["images"][:, 0, 0, 0, 0] < 0.02).any()):
+                raise ValueRangeError("images: picky pipeline refuses dark corners")
+            return {"radiance": sample["images"].mean(dim=1)}
+
+    root = tmp_path / "stacks"
+    paths = [_small_stack(root / f"s{i}", i) for i in range(3)]
+    dark = read_stack(paths[1])
+    from torchhdr.io import write_image
+
+    img = dark.images[0].clone()
+    img[:, 0, 0] = 0.0
+    write_image(paths[1] / dark.names[0], img, bits=8)
+    statuses = {s["name"]: s for s in run_stacks(Picky(), paths, tmp_path / "out", device=torch.device("cpu"),
+                                                   progress=False)}
+    bright = [n for n in ("s0", "s2") if float(read_stack(root / n).images[0, 0, 0, 0]) >= 0.02]
+    assert statuses["s1"]["status"] == "error" and "dark corners" in statuses["s1"]["error"]
+    for n in bright:
+        assert statuses[n]["status"] == "ok" and (tmp_path / "out" / f"{n}.exr").exists()
+    assert bright, "test set-up: expected at least one stack with a bright first pixel"

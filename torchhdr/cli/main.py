@@ -170,17 +170,20 @@ def run_stacks(
             st.update(status="ok", outputs=written, seconds=round(elapsed / len(batch), 4), steps=timings,
                       batch_size=len(batch))
 
+    # TorchHDRError: bad data in a stack; RuntimeError: e.g. out of memory for one large batch. Either way the
+    # batch is retried stack by stack so that only the culprit is reported and the others are still written.
+    per_stack_errors = (TorchHDRError, RuntimeError)
     for batch in _progress(batches, len(batches), "stacks", progress):
         try:
             process(batch)
-        except TorchHDRError as exc:
+        except per_stack_errors as exc:
             if len(batch) == 1:
                 statuses[batch[0][0]].update(status="error", error=f"{type(exc).__name__}: {exc}")
                 continue
             for single in batch:  # find the culprit; the others still run
                 try:
                     process([single])
-                except TorchHDRError as exc1:
+                except per_stack_errors as exc1:
                     statuses[single[0]].update(status="error", error=f"{type(exc1).__name__}: {exc1}")
     return list(statuses.values())
 

@@ -105,7 +105,7 @@ STOP_SPACING = 2.0  # stops between consecutive frames
 SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
-ALL_OPS = ("calibrate_merge", "merge", "tonemap", "batch")
+ALL_OPS = ("calibrate_merge", "merge", "tonemap", "robertson", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -203,7 +203,8 @@ def _torch_op(name: str):
     """Import one torchhdr op lazily (so that one missing op does not hide the others)."""
     import importlib
 
-    area = {"calibrate_debevec": "calibration", "merge_debevec": "merge", "tonemap_reinhard2002": "tonemap"}[name]
+    area = {"calibrate_debevec": "calibration", "calibrate_robertson": "calibration", "merge_debevec": "merge",
+            "tonemap_reinhard2002": "tonemap"}[name]
     return getattr(importlib.import_module(f"torchhdr.{area}"), name)
 
 
@@ -214,7 +215,7 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
 
     # ---- torchhdr
     needs = {"calibrate_merge": ("calibrate_debevec", "merge_debevec"), "merge": ("merge_debevec",),
-             "tonemap": ("tonemap_reinhard2002",),
+             "tonemap": ("tonemap_reinhard2002",), "robertson": ("calibrate_robertson",),
              "pipeline": ("calibrate_debevec", "merge_debevec", "tonemap_reinhard2002")}[op]
     try:
         fns = {name: _torch_op(name) for name in needs}
@@ -246,7 +247,12 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
                 rad = merge_debevec(imgs, exp, resp)[0]
                 return tonemap_reinhard2002(rad)
 
-        fn = {"calibrate_merge": t_cal_merge, "merge": t_merge, "tonemap": t_tonemap, "pipeline": t_pipeline}[op]
+        def t_robertson(_):
+            with torch.inference_mode():
+                return fns["calibrate_robertson"](imgs, exp)
+
+        fn = {"calibrate_merge": t_cal_merge, "merge": t_merge, "tonemap": t_tonemap, "pipeline": t_pipeline,
+              "robertson": t_robertson}[op]
         calls["torchhdr"] = (nothing, fn)
 
     # ---- OpenCV
@@ -278,11 +284,19 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
                 out.append(tm.process(mrg.process(imgs, s.cv_times, resp)))
             return out
 
-        fn = {"calibrate_merge": c_cal_merge, "merge": c_merge, "tonemap": c_tonemap, "pipeline": c_pipeline}[op]
+        rob = cv2.createCalibrateRobertson()  # max_iter=30, threshold=0.01
+
+        def c_robertson(_):
+            return [rob.process(imgs, s.cv_times) for imgs in s.cv_stacks]
+
+        fn = {"calibrate_merge": c_cal_merge, "merge": c_merge, "tonemap": c_tonemap, "pipeline": c_pipeline,
+              "robertson": c_robertson}[op]
         calls["opencv"] = (nothing, fn)
 
     # ---- colour-hdri
-    if colour_hdri is None:
+    if op == "robertson":
+        calls["colour_hdri"] = "unavailable: colour-hdri has no Robertson calibration"
+    elif colour_hdri is None:
         calls["colour_hdri"] = "unavailable: colour_hdri not installed"
     else:
         co_lut = np.repeat(s.lut[:, None], 3, axis=1)  # (256, 3)
@@ -386,7 +400,24 @@ def radiance_error_stops(s: Scene, est: list[np.ndarray]) -> float:
     return float(np.mean(errs))
 
 
+def _lut_rmse(s: Scene, lut: np.ndarray) -> float:
+    """Inverse-CRF RMSE (DESIGN.md section 7) of an estimated (C, 256) linear LUT against the scene's true curve."""
+    true = s.lut / s.lut[-1]
+    errs = []
+    for g in np.asarray(lut, dtype=np.float64):
+        ok = np.isfinite(g)  # OpenCV's raw curve can hold Inf/NaN at levels it never saw; score the rest
+        k = float(np.dot(g[ok], true[ok]) / max(np.dot(g[ok], g[ok]), 1e-300))
+        errs.append(float(np.sqrt(np.mean((k * g[ok] - true[ok]) ** 2))))
+    return float(np.mean(errs))
+
+
 def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
+    if op == "robertson":  # calibration: curves, not images
+        if lib == "torchhdr":
+            luts = [out[b].detach().to("cpu", torch.float64).numpy() for b in range(s.batch)]
+        else:  # OpenCV: (256, 1, 3) BGR
+            luts = [np.asarray(o, dtype=np.float64)[:, 0, ::-1].T for o in out]
+        return {"inverse_crf_rmse": float(np.mean([_lut_rmse(s, g) for g in luts]))}
     rgb = _to_rgb_list(lib, out, s.batch)
     q = {"finite_fraction": float(np.mean([np.isfinite(x).mean() for x in rgb]))}
     if op in ("calibrate_merge", "merge"):
@@ -409,6 +440,8 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
         return "ratio_opencv", 1.0
     if op == "tonemap":
         return "ratio_opencv", 1.0
+    if op == "robertson" and size == "1024x768":
+        return "ratio_opencv", 0.5  # issue 3
     if op.startswith("batch B=") and op != "batch B=1":
         return "scaling_vs_B1", 3.0  # the brief's target for B=4; kept for other --batch values
     return None
@@ -418,6 +451,7 @@ NOTES = {
     "calibrate_merge": "ours/cv2: 70 grid samples; colour-hdri: Grossberg2003 1000 histogram samples",
     "merge": "same true inverse response given to all",
     "tonemap": "ours Reinhard2002 global+sRGB; cv2 Reinhard-Devlin gamma 2.2; colour Reinhard2004 linear",
+    "robertson": "Robertson 2003 calibration, defaults of both (30 iterations, threshold 0.01)",
     "batch": "calibrate+merge+tonemap; baselines loop over the stacks",
 }
 

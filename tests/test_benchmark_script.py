@@ -99,19 +99,26 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
 
     rows = data["rows"]
     sizes = data["args"]["sizes"]
-    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap") for size in sizes}
+    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "robertson") for size in sizes}
     expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
                                                             data["args"]["batch_size"])}
     assert {(r["op"], r["size"]) for r in rows} == expected
     for r in rows:
         for lib in LIBS:
             res = r[lib]
+            if r["op"] == "robertson" and lib == "colour_hdri":  # colour-hdri has no Robertson calibration
+                assert res["ms"] is None and "no Robertson" in res["error"]
+                continue
             assert res.get("error") is None, (r["op"], lib, res.get("error"))
             assert isinstance(res["ms"], float) and res["ms"] > 0, (r["op"], lib, res)
             assert all(t > 0 for t in res["runs_ms"])
-            assert res["quality"]["finite_fraction"] > 0.99, (r["op"], lib, res["quality"])
+            if r["op"] == "robertson":  # a curve was scored (the quick scene is too small to judge accuracy)
+                assert math.isfinite(res["quality"]["inverse_crf_rmse"]), (lib, res["quality"])
+            else:
+                assert res["quality"]["finite_fraction"] > 0.99, (r["op"], lib, res["quality"])
         assert math.isclose(r["ratio_opencv"], r["torchhdr"]["ms"] / r["opencv"]["ms"], rel_tol=1e-9)
-        assert math.isclose(r["ratio_colour"], r["torchhdr"]["ms"] / r["colour_hdri"]["ms"], rel_tol=1e-9)
+        if r["colour_hdri"]["ms"] is not None:
+            assert math.isclose(r["ratio_colour"], r["torchhdr"]["ms"] / r["colour_hdri"]["ms"], rel_tol=1e-9)
         if r["target"] is not None:
             value, limit = r["target"]["value"], r["target"]["limit"]
             verdict = "PASS" if value <= limit else "MISS"

@@ -1,4 +1,4 @@
-"""Camera response calibration: response LUTs, pixel sampling, Debevec & Malik (1997)."""
+"""Camera response calibration: response LUTs, pixel sampling, Debevec & Malik (1997), Robertson et al. (2003)."""
 
 from .debevec import (
     CalibrateDebevec,
@@ -8,6 +8,7 @@ from .debevec import (
     isotonic_increasing,
     solve_debevec,
 )
+from .robertson import ROBERTSON_WEIGHTS, CalibrateRobertson, calibrate_robertson, robertson_level_weights
 from .response import ResponseLUT, apply_response, identity_response, invert_response
 from .sampling import gather_samples, grid_points, sample_grid, sample_histogram, sample_random
 
@@ -27,4 +28,8 @@ __all__ = [
     "isotonic_increasing",
     "calibrate_debevec",
     "CalibrateDebevec",
+    "ROBERTSON_WEIGHTS",
+    "robertson_level_weights",
+    "calibrate_robertson",
+    "CalibrateRobertson",
 ]

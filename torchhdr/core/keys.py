@@ -9,6 +9,7 @@ IMAGES = "images"  #: (B, N, C, H, W) LDR stack in [0, 1]
 EXPOSURE = "exposure"  #: (B, N) exposure times in seconds
 RESPONSE = "response"  #: (B, C, L) inverse camera response LUT g: [0, 1] -> linear
 IMF = "imf"  #: (B, N, C, L) intensity mapping LUTs of each frame to the reference
+REEXPOSED = "reexposed"  #: (B, N, C, H, W) frames mapped to the reference exposure (or the reference to theirs)
 SHIFTS = "shifts"  #: (B, N, 2) integer (dx, dy) shifts
 HOMOGRAPHY = "homography"  #: (B, N, 3, 3)
 FLOW = "flow"  #: (B, N, 2, H, W) backward flow
@@ -23,6 +24,7 @@ ALL_KEYS: tuple[str, ...] = (
     EXPOSURE,
     RESPONSE,
     IMF,
+    REEXPOSED,
     SHIFTS,
     HOMOGRAPHY,
     FLOW,

@@ -9,6 +9,16 @@ from .debevec import (
     solve_debevec,
 )
 from .robertson import ROBERTSON_WEIGHTS, CalibrateRobertson, calibrate_robertson, robertson_level_weights
+from .models import (
+    emor_forward,
+    emor_lut,
+    fit_emor,
+    fit_polynomial,
+    gamma_lut,
+    polynomial_constrain,
+    polynomial_lut,
+    project_monotone,
+)
 from .response import ResponseLUT, apply_response, identity_response, invert_response
 from .sampling import gather_samples, grid_points, sample_grid, sample_histogram, sample_random
 
@@ -32,4 +42,12 @@ __all__ = [
     "robertson_level_weights",
     "calibrate_robertson",
     "CalibrateRobertson",
+    "gamma_lut",
+    "polynomial_lut",
+    "polynomial_constrain",
+    "fit_polynomial",
+    "project_monotone",
+    "emor_forward",
+    "emor_lut",
+    "fit_emor",
 ]

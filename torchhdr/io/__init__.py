@@ -6,6 +6,7 @@
 * :mod:`~torchhdr.io.exr`: OpenEXR (``OpenEXR.File`` API) <-> ``(C, H, W)`` float32.
 * :mod:`~torchhdr.io.radiance`: Radiance RGBE ``.hdr`` <-> ``(3, H, W)`` float32.
 * :mod:`~torchhdr.io.raw`: camera RAW -> normalised Bayer mosaic (rawpy).
+* :mod:`~torchhdr.io.emor`: the EMoR camera-response basis files (Grossberg & Nayar 2004).
 * :mod:`~torchhdr.io.atomic`: atomic writes used by every writer.
 
 Readers raise :class:`~torchhdr.core.errors.StackReadError` naming the file; writers raise
@@ -15,6 +16,7 @@ Readers raise :class:`~torchhdr.core.errors.StackReadError` naming the file; wri
 from __future__ import annotations
 
 from .atomic import atomic_write
+from .emor import EMoRBasis, InvEMoRBasis, read_emor, read_invemor
 from .exif import exposure_from_exif, read_exif
 from .exr import ExrInfo, ExrPartInfo, luminance_weights, read_exr, read_exr_header, write_exr
 from .image import ImageInfo, read_image, read_image_info, write_image
@@ -24,6 +26,10 @@ from .stack import SIDECAR_KEYS, SIDECAR_NAME, Stack, batch_stacks, find_stacks,
 
 __all__ = [
     "atomic_write",
+    "EMoRBasis",
+    "InvEMoRBasis",
+    "read_emor",
+    "read_invemor",
     "ImageInfo",
     "read_image",
     "read_image_info",

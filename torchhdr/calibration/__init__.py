@@ -1,4 +1,5 @@
-"""Camera response calibration: response LUTs, pixel sampling, Debevec & Malik (1997), Robertson et al. (2003)."""
+"""Camera response calibration: response LUTs, pixel sampling, Debevec & Malik (1997), Robertson et al. (2003),
+Mitsunaga & Nayar (1999), response models."""
 
 from .debevec import (
     CalibrateDebevec,
@@ -9,6 +10,7 @@ from .debevec import (
     solve_debevec,
 )
 from .robertson import ROBERTSON_WEIGHTS, CalibrateRobertson, calibrate_robertson, robertson_level_weights
+from .mitsunaga_nayar import RATIO_UPDATES, CalibrateMitsunagaNayar, calibrate_mitsunaga_nayar, solve_mitsunaga_nayar
 from .models import (
     emor_forward,
     emor_lut,
@@ -42,6 +44,10 @@ __all__ = [
     "robertson_level_weights",
     "calibrate_robertson",
     "CalibrateRobertson",
+    "RATIO_UPDATES",
+    "solve_mitsunaga_nayar",
+    "calibrate_mitsunaga_nayar",
+    "CalibrateMitsunagaNayar",
     "gamma_lut",
     "polynomial_lut",
     "polynomial_constrain",

@@ -241,7 +241,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------------------------------
 # calibrate
 
-CALIBRATION_METHODS = ("debevec", "robertson")
+CALIBRATION_METHODS = ("debevec", "robertson", "mitsunaga_nayar")
 
 
 def write_response_csv(path: pathlib.Path, response: torch.Tensor, delimiter: str = ",") -> None:

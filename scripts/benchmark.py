@@ -105,7 +105,7 @@ STOP_SPACING = 2.0  # stops between consecutive frames
 SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
-ALL_OPS = ("calibrate_merge", "merge", "tonemap", "robertson", "batch")
+ALL_OPS = ("calibrate_merge", "merge", "tonemap", "robertson", "imf", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -204,7 +204,7 @@ def _torch_op(name: str):
     import importlib
 
     area = {"calibrate_debevec": "calibration", "calibrate_robertson": "calibration", "merge_debevec": "merge",
-            "tonemap_reinhard2002": "tonemap"}[name]
+            "tonemap_reinhard2002": "tonemap", "imf_histogram": "imf"}[name]
     return getattr(importlib.import_module(f"torchhdr.{area}"), name)
 
 
@@ -216,6 +216,7 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
     # ---- torchhdr
     needs = {"calibrate_merge": ("calibrate_debevec", "merge_debevec"), "merge": ("merge_debevec",),
              "tonemap": ("tonemap_reinhard2002",), "robertson": ("calibrate_robertson",),
+             "imf": ("imf_histogram",),
              "pipeline": ("calibrate_debevec", "merge_debevec", "tonemap_reinhard2002")}[op]
     try:
         fns = {name: _torch_op(name) for name in needs}
@@ -251,12 +252,18 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
             with torch.inference_mode():
                 return fns["calibrate_robertson"](imgs, exp)
 
+        def t_imf(_):
+            with torch.inference_mode():
+                return fns["imf_histogram"](imgs)
+
         fn = {"calibrate_merge": t_cal_merge, "merge": t_merge, "tonemap": t_tonemap, "pipeline": t_pipeline,
-              "robertson": t_robertson}[op]
+              "robertson": t_robertson, "imf": t_imf}[op]
         calls["torchhdr"] = (nothing, fn)
 
     # ---- OpenCV
-    if cv2 is None:
+    if op == "imf":
+        calls["opencv"] = "unavailable: OpenCV has no intensity mapping functions"
+    elif cv2 is None:
         calls["opencv"] = "unavailable: cv2 not installed"
     else:
         cal = cv2.createCalibrateDebevec()  # samples=70, lambda=10, random=false
@@ -296,6 +303,8 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
     # ---- colour-hdri
     if op == "robertson":
         calls["colour_hdri"] = "unavailable: colour-hdri has no Robertson calibration"
+    elif op == "imf":
+        calls["colour_hdri"] = "unavailable: colour-hdri has no intensity mapping functions"
     elif colour_hdri is None:
         calls["colour_hdri"] = "unavailable: colour_hdri not installed"
     else:
@@ -412,6 +421,9 @@ def _lut_rmse(s: Scene, lut: np.ndarray) -> float:
 
 
 def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
+    if op == "imf":  # (B, N, C, L) maps: monotone, the reference's is the identity
+        lut = out.detach().to("cpu", torch.float64)
+        return {"monotone": float(bool((lut[..., 1:] >= lut[..., :-1]).all())), "finite_fraction": 1.0}
     if op == "robertson":  # calibration: curves, not images
         if lib == "torchhdr":
             luts = [out[b].detach().to("cpu", torch.float64).numpy() for b in range(s.batch)]
@@ -440,6 +452,8 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
         return "ratio_opencv", 1.0
     if op == "tonemap":
         return "ratio_opencv", 1.0
+    if op == "imf" and size == "4000x3000":
+        return "ms", 1000.0  # issue 3 (absolute: no baseline has IMFs)
     if op == "robertson" and size == "1024x768":
         return "ratio_opencv", 0.5  # issue 3
     if op.startswith("batch B=") and op != "batch B=1":
@@ -452,6 +466,7 @@ NOTES = {
     "merge": "same true inverse response given to all",
     "tonemap": "ours Reinhard2002 global+sRGB; cv2 Reinhard-Devlin gamma 2.2; colour Reinhard2004 linear",
     "robertson": "Robertson 2003 calibration, defaults of both (30 iterations, threshold 0.01)",
+    "imf": "imf_histogram, 256 levels, N = --frames (issue 3's target: < 1 s at 4000x3000, N = 5: use --frames 5)",
     "batch": "calibrate+merge+tonemap; baselines loop over the stacks",
 }
 
@@ -614,7 +629,7 @@ def evaluate_targets(rows: list[dict[str, Any]]) -> None:
             r["status"] = None
             continue
         key, limit = tgt
-        value = r.get(key)
+        value = r["torchhdr"].get("ms") if key == "ms" else r.get(key)
         r["target"] = {"metric": key, "limit": limit, "value": value}
         r["status"] = "n/a" if value is None else ("PASS" if value <= limit else "MISS")
         if value is not None and r["contended"]:
@@ -648,6 +663,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         elif tgt["metric"] == "scaling_vs_B1":
             v = tgt["value"]
             ttxt = f"{r['op'][6:]}/B=1 {'n/a' if v is None else f'{v:.2f}x'} <= {tgt['limit']:.0f}x"
+        elif tgt["metric"] == "ms":
+            ttxt = f"<= {tgt['limit']:.0f} ms"
         else:
             ttxt = f"<= {tgt['limit']:.1f}x opencv"
         lines.append([r["op"], r["size"], _fmt_ms(r["torchhdr"]), _fmt_ms(r["opencv"]), _fmt_ms(r["colour_hdri"]),

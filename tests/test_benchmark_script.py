@@ -99,7 +99,7 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
 
     rows = data["rows"]
     sizes = data["args"]["sizes"]
-    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "robertson") for size in sizes}
+    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "robertson", "imf") for size in sizes}
     expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
                                                             data["args"]["batch_size"])}
     assert {(r["op"], r["size"]) for r in rows} == expected
@@ -109,14 +109,20 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
             if r["op"] == "robertson" and lib == "colour_hdri":  # colour-hdri has no Robertson calibration
                 assert res["ms"] is None and "no Robertson" in res["error"]
                 continue
+            if r["op"] == "imf" and lib != "torchhdr":  # no baseline has intensity mapping functions
+                assert res["ms"] is None and "no intensity mapping" in res["error"]
+                continue
             assert res.get("error") is None, (r["op"], lib, res.get("error"))
             assert isinstance(res["ms"], float) and res["ms"] > 0, (r["op"], lib, res)
             assert all(t > 0 for t in res["runs_ms"])
-            if r["op"] == "robertson":  # a curve was scored (the quick scene is too small to judge accuracy)
+            if r["op"] == "imf":
+                assert res["quality"]["monotone"] == 1.0
+            elif r["op"] == "robertson":  # a curve was scored (the quick scene is too small to judge accuracy)
                 assert math.isfinite(res["quality"]["inverse_crf_rmse"]), (lib, res["quality"])
             else:
                 assert res["quality"]["finite_fraction"] > 0.99, (r["op"], lib, res["quality"])
-        assert math.isclose(r["ratio_opencv"], r["torchhdr"]["ms"] / r["opencv"]["ms"], rel_tol=1e-9)
+        if r["opencv"]["ms"] is not None:
+            assert math.isclose(r["ratio_opencv"], r["torchhdr"]["ms"] / r["opencv"]["ms"], rel_tol=1e-9)
         if r["colour_hdri"]["ms"] is not None:
             assert math.isclose(r["ratio_colour"], r["torchhdr"]["ms"] / r["colour_hdri"]["ms"], rel_tol=1e-9)
         if r["target"] is not None:

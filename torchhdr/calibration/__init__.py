@@ -10,6 +10,7 @@ from .debevec import (
     solve_debevec,
 )
 from .robertson import ROBERTSON_WEIGHTS, CalibrateRobertson, calibrate_robertson, robertson_level_weights
+from .exposure import estimate_exposure_ratios, imf_log_ratios
 from .mitsunaga_nayar import RATIO_UPDATES, CalibrateMitsunagaNayar, calibrate_mitsunaga_nayar, solve_mitsunaga_nayar
 from .models import (
     emor_forward,
@@ -44,6 +45,8 @@ __all__ = [
     "robertson_level_weights",
     "calibrate_robertson",
     "CalibrateRobertson",
+    "estimate_exposure_ratios",
+    "imf_log_ratios",
     "RATIO_UPDATES",
     "solve_mitsunaga_nayar",
     "calibrate_mitsunaga_nayar",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from . import core  # noqa: E402
+from . import core  # noqa: E402,F401
 from .core.errors import *  # noqa: E402,F401,F403
 
 from . import color, calibration, imf, merge, tonemap  # noqa: E402,F401  (registers ops)

@@ -15,7 +15,6 @@ from torchhdr.calibration.sampling import (
     sample_histogram,
     sample_random,
 )
-from torchhdr.core.checks import value_checks
 from torchhdr.core.errors import ConfigError, DTypeError, ShapeError, ValueRangeError
 
 from ..conftest import need

@@ -171,3 +171,44 @@ def test_run_isolates_a_stack_that_fails_inside_the_pipeline(tmp_path):
     for n in bright:
         assert statuses[n]["status"] == "ok" and (tmp_path / "out" / f"{n}.exr").exists()
     assert bright, "test set-up: expected at least one stack with a bright first pixel"
+
+
+def _read_csv(path):
+    return torch.tensor([list(map(float, ln.split(","))) for ln in path.read_text().splitlines()])
+
+
+@pytest.mark.parametrize("method", ["lee", "badki"])
+def test_calibrate_rank_methods(memorial, tmp_path, method):
+    out = tmp_path / f"{method}.csv"
+    assert main(["calibrate", str(memorial), "--method", method, "--out", str(out), "--plot",
+                 str(tmp_path / "p.png")]) == 0
+    g = _read_csv(out)
+    assert g.shape == (256, 3) and bool((g[1:] >= g[:-1]).all())
+    assert torch.allclose(g[128], torch.ones(3, dtype=g.dtype), atol=1e-6)
+    assert read_image(tmp_path / "p.png").shape[0] == 3
+
+
+def test_calibrate_estimates_exposures_without_exif(tmp_path, capsys):
+    from torchhdr.io import write_image
+    from torchhdr.metrics import inverse_crf_rmse
+    from torchhdr.testing import synthetic_stack
+
+    s = synthetic_stack(generator=3, frames=3, stops=1.0, height=64, width=96, response="gamma")
+    folder = tmp_path / "noexif"
+    folder.mkdir()
+    for n in range(3):
+        write_image(folder / f"f{n}.png", s.images[0, n])
+    out = tmp_path / "g.csv"
+    assert main(["calibrate", str(folder), "--method", "debevec", "--out", str(out)]) == 2  # no times: an error
+    assert "missing exposure" in capsys.readouterr().err
+    assert main(["calibrate", str(folder), "--method", "badki", "--estimate-exposures", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    ratios = [float(v) for v in text.split("f2.png):")[1].split("\n")[0].split(",")]
+    assert ratios[1] == pytest.approx(1.0)
+    assert ratios[0] < 1.0 < ratios[2]  # frames ordered short to long, true 0.5, 1, 2
+    g = _read_csv(out)
+    assert g.shape == (256, 3) and bool((g[1:] >= g[:-1]).all())
+    # without times the exponent is fixed by g(0.5) = 0.2 (seed 001 eq. 8): the right family, not the right gamma
+    fam = min(float(inverse_crf_rmse(g.t().double().clamp_min(0) ** gm, s.inverse_response[0].double()))
+              for gm in torch.linspace(0.3, 3.0, 271).tolist())
+    assert fam < 0.02, fam

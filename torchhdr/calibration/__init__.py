@@ -12,6 +12,16 @@ from .debevec import (
 from .robertson import ROBERTSON_WEIGHTS, CalibrateRobertson, calibrate_robertson, robertson_level_weights
 from .exposure import estimate_exposure_ratios, imf_log_ratios
 from .mitsunaga_nayar import RATIO_UPDATES, CalibrateMitsunagaNayar, calibrate_mitsunaga_nayar, solve_mitsunaga_nayar
+from .rank import (
+    CalibrateLee,
+    calibrate_lee,
+    rank_polynomial,
+    rank_polynomial_slope,
+    resolve_ambiguity,
+    second_condition_number,
+    solve_rank,
+)
+from .badki import BADKI_IMFS, CalibrateBadki, badki_observations, calibrate_badki
 from .models import (
     emor_forward,
     emor_lut,
@@ -26,6 +36,17 @@ from .response import ResponseLUT, apply_response, identity_response, invert_res
 from .sampling import gather_samples, grid_points, sample_grid, sample_histogram, sample_random
 
 __all__ = [
+    "rank_polynomial",
+    "rank_polynomial_slope",
+    "second_condition_number",
+    "solve_rank",
+    "resolve_ambiguity",
+    "calibrate_lee",
+    "CalibrateLee",
+    "BADKI_IMFS",
+    "badki_observations",
+    "calibrate_badki",
+    "CalibrateBadki",
     "ResponseLUT",
     "apply_response",
     "invert_response",
@@ -59,4 +80,20 @@ __all__ = [
     "emor_forward",
     "emor_lut",
     "fit_emor",
+]
+
+from .grossberg_nayar import (  # noqa: E402
+    CalibrateGrossbergNayar,
+    calibrate_grossberg_nayar,
+    grossberg_nayar_imfs,
+    invemor_lut,
+    solve_grossberg_nayar,
+)
+
+__all__ += [
+    "grossberg_nayar_imfs",
+    "solve_grossberg_nayar",
+    "invemor_lut",
+    "calibrate_grossberg_nayar",
+    "CalibrateGrossbergNayar",
 ]

@@ -135,15 +135,23 @@ def second_condition_number(matrix: torch.Tensor, weights: torch.Tensor | None =
 # Levenberg-Marquardt solver
 
 
+def _poly_basis(z: torch.Tensor, p: int) -> torch.Tensor:
+    """``(..., E) -> (..., E, P)``: the columns ``z (z - 1) z^i`` of :func:`rank_polynomial`, so that
+    ``g(z) = z + basis @ c`` (the solver evaluates g as one matmul per iteration)."""
+    return (z * (z - 1.0)).unsqueeze(-1) * z.unsqueeze(-1) ** torch.arange(p, dtype=z.dtype, device=z.device)
+
+
 def _residuals(
-    coeffs: torch.Tensor, obs: torch.Tensor, weights: torch.Tensor, grid: torch.Tensor, monotonicity: float
+    coeffs: torch.Tensor, obs_shape: tuple[int, ...], basis: torch.Tensor, flat: torch.Tensor,
+    weights: torch.Tensor, grid_basis: torch.Tensor, monotonicity: float
 ) -> torch.Tensor:
-    """coeffs (R, S, P), obs (R, G, K, m), weights (R, G, K), grid (T,) -> residuals (R, S, G + T)."""
-    r, s, p = coeffs.shape
-    _, g, k, m = obs.shape
-    vals = rank_polynomial(coeffs.reshape(r, s, 1, p), obs.reshape(r, 1, 1, g * k * m).expand(r, s, 1, g * k * m))
+    """coeffs (R, S, P); obs (R, G, K, m) given as flat (R, E) and basis (R, E, P); weights (R, G, K);
+    grid_basis (T, P, 2) (slope basis) -> residuals (R, S, G + T)."""
+    r, s, _ = coeffs.shape
+    _, g, k, m = obs_shape
+    vals = flat.unsqueeze(1) + torch.einsum("rep,rsp->rse", basis, coeffs)  # (R, S, E)
     kappa = second_condition_number(vals.reshape(r, s, g, k, m), weights.unsqueeze(1))  # (R, S, G)
-    slope = rank_polynomial_slope(coeffs, grid.expand(r, s, grid.shape[0]))
+    slope = 1.0 + torch.einsum("tp,rsp->rst", grid_basis, coeffs)
     mono = monotonicity * torch.relu(-slope)
     return torch.cat([kappa, mono], dim=-1)
 
@@ -195,6 +203,13 @@ def solve_rank(
     c = torch.zeros(r, p, dtype=_F64, device=dev) if init is None else init.to(_F64).clone()
     if r == 0:
         return c
+    flat = obs.reshape(r, -1)
+    basis = _poly_basis(flat, p)  # (R, E, P)
+    eye_p = torch.eye(p, dtype=_F64, device=dev)
+    grid_basis = rank_polynomial_slope(eye_p.unsqueeze(1), grid.expand(p, 1, 64)).squeeze(1).t() - 1.0  # (T, P)
+
+    def residuals(cf: torch.Tensor) -> torch.Tensor:
+        return _residuals(cf, tuple(obs.shape), basis, flat, weights, grid_basis, monotonicity)
     h = 1e-6
     eye = torch.eye(p, dtype=_F64, device=dev)
     probes = torch.cat([eye * h, -eye * h], dim=0)  # (2P, P)
@@ -202,12 +217,12 @@ def solve_rank(
     def cost_of(res: torch.Tensor) -> torch.Tensor:
         return res.square().sum(-1)
 
-    res0 = _residuals(c.unsqueeze(1), obs, weights, grid, monotonicity)[:, 0]  # (R, E)
+    res0 = residuals(c.unsqueeze(1))[:, 0]  # (R, E)
     cost = cost_of(res0)
     mu = torch.full((r,), 1e-3, dtype=_F64, device=dev)
     for _ in range(iterations):
         pts = c.unsqueeze(1) + probes.unsqueeze(0)  # (R, 2P, P)
-        rp = _residuals(pts, obs, weights, grid, monotonicity)
+        rp = residuals(pts)
         jac = ((rp[:, :p] - rp[:, p:]) / (2 * h)).transpose(1, 2)  # (R, E, P)
         jtj = jac.transpose(1, 2) @ jac
         grad = (jac.transpose(1, 2) @ res0.unsqueeze(-1)).squeeze(-1)
@@ -215,7 +230,7 @@ def solve_rank(
         step = -torch.linalg.solve(jtj + damp, grad.unsqueeze(-1)).squeeze(-1)
         step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
         trial = c + step
-        res_t = _residuals(trial.unsqueeze(1), obs, weights, grid, monotonicity)[:, 0]
+        res_t = residuals(trial.unsqueeze(1))[:, 0]
         cost_t = cost_of(res_t)
         better = cost_t < cost
         c = torch.where(better.unsqueeze(-1), trial, c)

@@ -240,7 +240,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------------------------------
 # calibrate
 
-CALIBRATION_METHODS = ("debevec", "robertson", "mitsunaga_nayar")
+CALIBRATION_METHODS = ("debevec", "robertson", "mitsunaga_nayar", "grossberg_nayar", "lee", "badki")
 
 
 def write_response_csv(path: pathlib.Path, response: torch.Tensor, delimiter: str = ",") -> None:
@@ -300,11 +300,26 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         k, v = text.split("=", 1)
         opts[k.strip()] = yaml.safe_load(v)
     op = build_op(f"calibration.{args.method}", opts, where=f"calibrate --method {args.method}").to(device)
-    stack = read_stack(pathlib.Path(args.stack), exposures=_parse_exposures(args.exposures))
+    stack = read_stack(
+        pathlib.Path(args.stack), exposures=_parse_exposures(args.exposures), require_exposure=not args.estimate_exposures
+    )
     images = stack.images.unsqueeze(0).to(device)
-    exposure = stack.exposure.unsqueeze(0).to(device, images.dtype)
     with torch.no_grad():
-        response = op(images, exposure)[0]
+        if args.estimate_exposures:
+            from ..calibration import estimate_exposure_ratios
+
+            if args.method == "badki":  # needs no times: g(0.5) = 0.2 fixes the ambiguity, then pseudo ratios
+                response = op(images, None)
+                exposure = estimate_exposure_ratios(images, response)
+            else:  # Mitsunaga-Nayar self-calibration of the ratios, then the chosen method with them
+                exposure = estimate_exposure_ratios(images)
+                response = op(images, exposure)
+            ratios = ", ".join(f"{v:.6g}" for v in exposure[0].tolist())
+            print(f"estimated relative exposure times (reference frame = 1; frames {', '.join(stack.names)}): {ratios}")
+        else:
+            exposure = stack.exposure.unsqueeze(0).to(device, images.dtype)
+            response = op(images, exposure)
+        response = response[0]
     # OpenCV's convention: linear inverse response scaled to 1 at mid-grey
     from ..calibration.response import ResponseLUT
 
@@ -433,6 +448,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--plot", help="also draw the curves into this PNG")
     c.add_argument("--set", action="append", metavar="ARG=VALUE", help="op argument, e.g. smoothness=20")
     c.add_argument("--exposures", help="comma-separated exposure times in seconds")
+    c.add_argument(
+        "--estimate-exposures",
+        action="store_true",
+        help="ignore / do without exposure times: estimate relative ones from the images (badki: pseudo exposure "
+        "ratios from its curve; other methods: Mitsunaga-Nayar self-calibration first) and print them",
+    )
     c.add_argument("--delimiter", default=",", help="CSV delimiter (default ',')")
     c.add_argument("--device", default="cpu")
     c.set_defaults(func=cmd_calibrate)

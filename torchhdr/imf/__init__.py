@@ -9,9 +9,23 @@ from .histogram import (
 )
 
 from .reexpose import DIRECTIONS, Reexpose, reexpose, reexposure_valid
+from .robust import (
+    IMFRobust,
+    histogram_modes,
+    imf_robust,
+    joint_histograms,
+    monotone_hermite,
+    ransac_monotone_spline,
+)
 
 __all__ = [
     "IMFHistogram",
+    "IMFRobust",
+    "histogram_modes",
+    "imf_robust",
+    "joint_histograms",
+    "monotone_hermite",
+    "ransac_monotone_spline",
     "Reexpose",
     "DIRECTIONS",
     "apply_imf",

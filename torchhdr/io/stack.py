@@ -51,9 +51,10 @@ class Stack:
         path: the folder.
         names: frame file names (relative to ``path``), in frame order.
         images: ``(N, C, H, W)`` float32 in [0, 1].
-        exposure: ``(N,)`` float64 exposure times in seconds (ISO-100 seconds when taken from EXIF).
+        exposure: ``(N,)`` float64 exposure times in seconds (ISO-100 seconds when taken from EXIF), or ``None``
+            when read with ``require_exposure=False`` from a stack without exposure information.
         reference: index of the reference frame from the sidecar, or ``None``.
-        metadata: ``source`` ("sidecar" | "explicit" | "exif"), ``order`` ("increasing" | "decreasing" |
+        metadata: ``source`` ("sidecar" | "explicit" | "exif" | "none"), ``order`` ("increasing" | "decreasing" |
             "unordered" | "single"), ``sort_index`` (frame indices from shortest to longest exposure), ``bits``
             (per-frame bit depth), ``formats``, ``exif`` (per-frame dicts, when read), ``sidecar`` (path or None),
             ``ignored_files`` (image files in the folder not listed in the sidecar).
@@ -62,7 +63,7 @@ class Stack:
     path: Path
     names: list[str]
     images: torch.Tensor
-    exposure: torch.Tensor
+    exposure: torch.Tensor | None
     reference: int | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
 
@@ -196,7 +197,9 @@ def _order(times: Sequence[float]) -> str:
     return "unordered"
 
 
-def read_stack(path: str | os.PathLike[str], *, exposures: Sequence[float] | None = None) -> Stack:
+def read_stack(
+    path: str | os.PathLike[str], *, exposures: Sequence[float] | None = None, require_exposure: bool = True
+) -> Stack:
     """Read an exposure stack from a folder: frames as tensors plus exposure times in seconds.
 
     ``folder -> Stack(images (N, C, H, W) float32 in [0, 1], exposure (N,) float64)``. See the module docstring
@@ -209,6 +212,10 @@ def read_stack(path: str | os.PathLike[str], *, exposures: Sequence[float] | Non
         path: the stack folder.
         exposures: exposure times in seconds for the frames in sorted file-name order (or in the sidecar's
             ``images`` order when a sidecar lists images but no times).
+        require_exposure: when False, a stack with no exposure information at all (no sidecar times, no
+            ``exposures``, and no EXIF exposure in ANY frame) is read with ``exposure=None`` and
+            ``metadata["source"] = "none"`` (for calibrators that estimate exposure ratios); a stack where only some
+            frames have EXIF exposure is still an error.
 
     Returns:
         :class:`Stack`.
@@ -294,6 +301,7 @@ def read_stack(path: str | os.PathLike[str], *, exposures: Sequence[float] | Non
     else:
         times = []
         exifs = []
+        missing = []
         for name in names:
             try:
                 exif = read_exif(folder / name)
@@ -302,28 +310,38 @@ def read_stack(path: str | os.PathLike[str], *, exposures: Sequence[float] | Non
             exifs.append(exif)
             t = exposure_from_exif(exif)
             if t is None:
-                raise StackReadError(
-                    f"{folder}: missing exposure for frame {name}: no {SIDECAR_NAME} exposure_times, no exposures "
-                    "argument, and no EXIF ExposureTime in the file"
-                )
+                missing.append(name)
             times.append(t)
         metadata["exif"] = exifs
         source = "exif"
         where = str(folder)
-    _check_times(times, names, where)
+        if missing and (require_exposure or len(missing) < len(names)):
+            raise StackReadError(
+                f"{folder}: missing exposure for frame {missing[0]}: no {SIDECAR_NAME} exposure_times, no exposures "
+                "argument, and no EXIF ExposureTime in the file"
+            )
+        if missing:
+            times = None
+            source = "none"
+    if times is not None:
+        _check_times(times, names, where)
 
     reference = sidecar.get("reference")
     if reference is not None and not 0 <= reference < len(names):
         raise StackReadError(f"{sidecar_path}: reference: expected an index in [0, {len(names) - 1}], got {reference}")
 
     metadata["source"] = source
-    metadata["order"] = _order(times)
-    metadata["sort_index"] = sorted(range(len(times)), key=lambda i: times[i])
+    if times is None:
+        metadata["order"] = "unknown"
+        metadata["sort_index"] = list(range(len(names)))
+    else:
+        metadata["order"] = _order(times)
+        metadata["sort_index"] = sorted(range(len(times)), key=lambda i: times[i])
     return Stack(
         path=folder,
         names=names,
         images=torch.stack(images),
-        exposure=torch.tensor(times, dtype=torch.float64),
+        exposure=None if times is None else torch.tensor(times, dtype=torch.float64),
         reference=reference,
         metadata=metadata,
     )

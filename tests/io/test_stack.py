@@ -215,6 +215,23 @@ def test_missing_exif_exposure_names_frame(tmp_path):
         read_stack(folder)
 
 
+def test_optional_exposure(tmp_path):
+    folder = _frames(tmp_path / "none", ["a.png", "b.png", "c.png"])
+    with pytest.raises(StackReadError, match=r"missing exposure for frame a\.png"):
+        read_stack(folder)
+    s = read_stack(folder, require_exposure=False)
+    assert s.exposure is None and s.metadata["source"] == "none" and s.metadata["order"] == "unknown"
+    assert s.images.shape == (3, 3, 4, 6)
+    # times that exist are still used, and a partial EXIF set is still an error
+    assert read_stack(folder, exposures=[1, 2, 4], require_exposure=False).exposure.tolist() == [1, 2, 4]
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    _jpeg(partial / "one.jpg", 0.5)
+    _jpeg(partial / "two.jpg", None)
+    with pytest.raises(StackReadError, match=r"missing exposure for frame two\.jpg"):
+        read_stack(partial, require_exposure=False)
+
+
 @pytest.mark.parametrize(
     "times,match",
     [

@@ -8,7 +8,11 @@ import pytest
 import torch
 
 from torchhdr.calibration import calibrate_debevec, calibrate_lee
-from torchhdr.calibration.badki import CalibrateBadki, badki_observations, calibrate_badki
+from torchhdr.calibration.badki import (
+    CalibrateBadki,
+    badki_observations,
+    calibrate_badki,
+)
 from torchhdr.core.errors import ConfigError, ExposureError, ShapeError, ValueRangeError
 from torchhdr.metrics import inverse_crf_rmse
 from torchhdr.pipeline import build_op, get_op
@@ -31,7 +35,7 @@ def dynamic_stacks(curves, noise: float, *, size: int = 64, seed: int = 0, fract
     b = len(curves)
     e = torch.exp2(-7.0 + 8.0 * torch.rand(b, 1, 1, size, size, generator=g, dtype=torch.float64))
     e = e.expand(b, 5, 1, size, size).clone()
-    side = int(round(size * fraction ** 0.5))
+    side = round(size * fraction ** 0.5)
     obj = torch.exp2(-1.5 + 0.8 * torch.rand(b, 1, side, side, generator=g, dtype=torch.float64))
     e[:, 2, :, :side, :side] = obj  # object present in frame 2 only
     t = torch.tensor(EXPOSURES, dtype=torch.float64).view(1, -1, 1, 1, 1)

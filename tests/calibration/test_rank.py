@@ -18,7 +18,13 @@ from torchhdr.calibration.rank import (
     second_condition_number,
     solve_rank,
 )
-from torchhdr.core.errors import ConfigError, DTypeError, ExposureError, ShapeError, ValueRangeError
+from torchhdr.core.errors import (
+    ConfigError,
+    DTypeError,
+    ExposureError,
+    ShapeError,
+    ValueRangeError,
+)
 from torchhdr.metrics import inverse_crf_rmse
 from torchhdr.pipeline import build_op, get_op
 from torchhdr.testing import response_dorf, synthetic_stack

@@ -1,0 +1,242 @@
+"""fusion.mertens: Mertens et al. 2007 exposure fusion; the `opencv` preset against cv2.MergeMertens on real data."""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from tests.conftest import DATA
+from torchhdr.core.errors import (
+    ConfigError,
+    DeviceError,
+    DTypeError,
+    ShapeError,
+    ValueRangeError,
+)
+from torchhdr.fusion import FuseMertens, fuse_mertens, mertens_weights
+from torchhdr.pipeline import Pipeline, build_op
+from torchhdr.pipeline.config import CONFIG_DIR
+from torchhdr.testing import synthetic_stack
+
+OPENCV = yaml.safe_load((CONFIG_DIR / "ops" / "fusion" / "opencv.yaml").read_text())["args"]
+
+
+@pytest.fixture(scope="module")
+def stack():
+    return synthetic_stack(frames=3, height=48, width=64, bits=8, generator=11)
+
+
+# ---------------------------------------------------------------------------------------------- the weights
+
+
+def _reference_weights(x: np.ndarray, wc=1.0, ws=1.0, we=1.0, sigma=0.2) -> np.ndarray:
+    """The paper's measures written out in float64 numpy, (N, C, H, W) -> (N, H, W), BT.601 grey."""
+    grey = 0.299 * x[:, 0] + 0.587 * x[:, 1] + 0.114 * x[:, 2]
+    p = np.pad(grey, ((0, 0), (1, 1), (1, 1)), mode="reflect")
+    lap = p[:, :-2, 1:-1] + p[:, 2:, 1:-1] + p[:, 1:-1, :-2] + p[:, 1:-1, 2:] - 4 * grey
+    sat = x.std(axis=1)
+    well = np.exp(-((x - 0.5) ** 2) / (2 * sigma**2)).prod(axis=1)
+    w = np.abs(lap) ** wc * sat**ws * well**we + 1e-12
+    return w / w.sum(axis=0)
+
+
+@pytest.mark.parametrize("exps", [(1.0, 1.0, 1.0), (2.0, 1.5, 0.5), (1.0, 0.0, 0.0)])  # exponents < 1 on contrast or
+# saturation would amplify float rounding noise in flat or grey regions (exact zeros) above the 1e-12 floor
+def test_weights_follow_the_paper(stack, exps):
+    x = stack.images.double()
+    w = mertens_weights(x, contrast=exps[0], saturation=exps[1], exposedness=exps[2])
+    ref = _reference_weights(x[0].numpy(), *exps)
+    assert w.shape == (1, 3, 1, 48, 64) and w.dtype == torch.float64
+    # contrast alone: float64 rounding noise (~1e-17) of exactly-zero Laplacians sits next to the 1e-12 floor, so
+    # flat pixels of equal weight 1/3 may read 1/3 +- 1e-5; with saturation in the product the noise vanishes
+    tol = 1e-4 if exps[1] == 0.0 else 1e-9
+    np.testing.assert_allclose(w[0, :, 0].numpy(), ref, atol=tol)
+
+
+def test_weights_normalised_and_masks_zero_them(stack, device, dtype):
+    x = stack.images.to(device, dtype)
+    w = mertens_weights(x)
+    assert w.dtype == dtype and w.device.type == device.type
+    assert torch.allclose(w.sum(dim=1), torch.ones_like(w[:, 0]), atol=1e-6) and bool((w >= 0).all())
+    mask = torch.rand(1, 3, 1, 48, 64, generator=torch.Generator().manual_seed(5)) > 0.4
+    mask[:, :, :, :4, :4] = False  # no valid frame at all there
+    mask = mask.to(device)
+    wm = mertens_weights(x, mask)
+    assert bool((wm[~mask] == 0).all())
+    some = mask.any(dim=1)
+    total = wm.sum(dim=1)
+    assert torch.allclose(total[some], torch.ones_like(total[some]), atol=1e-6)
+    assert bool((total[~some] == 0).all())
+    # where frames are valid, the weights are the unmasked ones renormalised over the valid frames
+    ren = torch.where(mask, w, torch.zeros_like(w))
+    ren = ren / ren.sum(dim=1, keepdim=True).clamp_min(1e-30)
+    assert torch.allclose(wm, ren, atol=1e-5)
+
+
+def test_exponent_zero_switches_a_measure_off(stack):
+    x = stack.images
+    w_flat = mertens_weights(x, contrast=0.0, saturation=0.0, exposedness=0.0)
+    assert torch.allclose(w_flat, torch.full_like(w_flat, 1 / 3))
+    # well-exposedness alone prefers the frame closest to mid grey
+    w = mertens_weights(x, contrast=0.0, saturation=0.0)
+    dist = ((x - 0.5) ** 2).sum(dim=2, keepdim=True)
+    best = dist.argmin(dim=1)
+    assert bool((w.argmax(dim=1) == best).float().mean() > 0.99)
+
+
+# ---------------------------------------------------------------------------------------------- fusion
+
+
+def test_fusing_copies_of_one_image_returns_it(device, dtype):
+    img = torch.rand(2, 1, 3, 37, 53, generator=torch.Generator().manual_seed(6), dtype=torch.float64)
+    x = img.expand(2, 4, 3, 37, 53).to(device, dtype)
+    for kw in ({}, OPENCV):
+        out = fuse_mertens(x, **kw)
+        assert out.shape == (2, 3, 37, 53) and out.dtype == dtype and out.device.type == device.type
+        assert float((out - img[:, 0].to(device, dtype)).abs().max()) <= 1e-5
+
+
+@pytest.mark.parametrize("h,w", [(97, 61), (1, 9), (2, 2), (16, 1)])
+def test_odd_and_tiny_sizes(h, w):
+    x = torch.rand(1, 3, 3, h, w, generator=torch.Generator().manual_seed(h + w))
+    out = fuse_mertens(x)
+    assert out.shape == (1, 3, h, w) and bool(torch.isfinite(out).all())
+    assert float(out.min()) >= 0 and float(out.max()) <= 1
+
+
+def test_fusion_brings_detail_from_every_exposure(stack):
+    """Against ground truth: the fused image is well exposed where at least one frame is, and it keeps the
+    scene's ordering of brightness (it is not any single frame)."""
+    x = stack.images
+    out = fuse_mertens(x)
+    well = ((x > 0.1) & (x < 0.9)).all(dim=2, keepdim=True).any(dim=1)[:, 0]
+    y = out.mean(dim=1)
+    assert float(((y > 0.05) & (y < 0.95))[well].float().mean()) > 0.98
+    rad = stack.radiance.mean(dim=1).log().flatten()
+    yy = y.flatten()
+    r = torch.corrcoef(torch.stack([rad.double(), yy.double()]))[0, 1]
+    assert float(r) > 0.9
+    for k in range(3):
+        assert float((out - x[:, k]).abs().mean()) > 0.01
+
+
+def test_clip_and_opencv_preset_differ_only_by_clipping_and_weights(stack):
+    x = stack.images
+    raw = fuse_mertens(x, clip=False)
+    assert torch.allclose(fuse_mertens(x), raw.clamp(0, 1))
+
+
+def test_batched_equals_per_stack():
+    g = torch.Generator().manual_seed(7)
+    x = torch.rand(3, 3, 3, 41, 30, generator=g)
+    mask = torch.rand(3, 3, 1, 41, 30, generator=g) > 0.2
+    out = fuse_mertens(x, mask)
+    for b in range(3):
+        assert torch.allclose(out[b : b + 1], fuse_mertens(x[b : b + 1], mask[b : b + 1]), atol=1e-6)
+    assert fuse_mertens(x[:0]).shape == (0, 3, 41, 30)
+
+
+def test_grey_frames(stack):
+    x = stack.images.mean(dim=2, keepdim=True)
+    out = fuse_mertens(x)
+    assert out.shape == (1, 1, 48, 64)
+    w = mertens_weights(x)
+    assert torch.allclose(w.sum(dim=1), torch.ones(1, 1, 48, 64), atol=1e-6)
+
+
+def test_differentiable():
+    x = torch.rand(1, 2, 3, 8, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(8))
+    x = (0.1 + 0.8 * x).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda t: fuse_mertens(t, levels=2, clip=False), (x,))
+
+
+def test_module_equals_function_and_config(stack):
+    import inspect
+
+    x = stack.images
+    op = FuseMertens(**OPENCV)
+    assert op.op_name == "fusion.mertens" and op.get_config() == OPENCV
+    assert torch.equal(op(x), fuse_mertens(x, **OPENCV))
+    fn_kw = [p.name for p in inspect.signature(fuse_mertens).parameters.values() if p.kind == p.KEYWORD_ONLY]
+    assert list(op.get_config()) == fn_kw and list(FuseMertens().get_config()) == fn_kw
+    assert torch.equal(build_op("fusion.mertens", {"exposedness": 0.0})(x), fuse_mertens(x, exposedness=0.0))
+
+
+def test_pipeline_config_runs(stack):
+    pipe = Pipeline.from_config("fuse_mertens")
+    out = pipe({"images": stack.images})
+    assert torch.allclose(out["ldr"], fuse_mertens(stack.images))
+
+
+def test_inputs_not_modified(stack):
+    x = stack.images.clone()
+    m = torch.ones(1, 3, 1, 48, 64, dtype=torch.bool)
+    fuse_mertens(x, m, **OPENCV)
+    mertens_weights(x, m)
+    assert torch.equal(x, stack.images) and bool(m.all())
+
+
+def test_bad_inputs_raise_typed_errors(stack):
+    x = stack.images
+    with pytest.raises(DTypeError, match="floating-point"):
+        fuse_mertens((x * 255).to(torch.uint8))
+    with pytest.raises(ShapeError, match=r"\(B, N, C, H, W\)"):
+        fuse_mertens(x[0])
+    with pytest.raises(ShapeError, match="C = 1"):
+        fuse_mertens(torch.rand(1, 2, 4, 8, 8))
+    with pytest.raises(ValueRangeError, match="<= 1"):
+        fuse_mertens(x * 2)
+    with pytest.raises(DTypeError, match="bool"):
+        fuse_mertens(x, torch.ones(1, 3, 1, 48, 64))
+    with pytest.raises(ShapeError, match="broadcastable"):
+        fuse_mertens(x, torch.ones(1, 2, 1, 48, 64, dtype=torch.bool))
+    with pytest.raises(ConfigError, match="contrast"):
+        FuseMertens(contrast=-1.0)
+    with pytest.raises(ConfigError, match="sigma"):
+        fuse_mertens(x, sigma=0.0)
+    with pytest.raises(ConfigError, match="grey"):
+        FuseMertens(grey="luma")
+    with pytest.raises(ConfigError, match="arithmetic"):
+        FuseMertens(arithmetic="fast")
+    with pytest.raises(ConfigError, match="levels"):
+        FuseMertens(levels=0)
+    with pytest.raises(ConfigError, match="clip"):
+        FuseMertens(clip="yes")
+    if torch.cuda.is_available():
+        with pytest.raises(DeviceError):
+            fuse_mertens(x, torch.ones(1, 3, 1, 48, 64, dtype=torch.bool, device="cuda"))
+
+
+# ---------------------------------------------------------------------------------------------- OpenCV parity
+
+
+def _scenes() -> list[pathlib.Path]:
+    fusion = sorted(p for p in (DATA / "fusion").glob("*") if p.is_dir()) if (DATA / "fusion").is_dir() else []
+    return fusion + [DATA / "stacks" / "memorial"]
+
+
+@pytest.mark.parametrize("scene", _scenes(), ids=lambda p: p.name)
+def test_opencv_preset_matches_cv2_merge_mertens_on_real_data(scene, device):
+    """Full-size frames (1080x720 JPEG x 3; memorial 512x768 PNG x 16): within OpenCV's own test tolerance
+    3/255. Measured max |difference|: ~2e-4/255 on every scene (the weights replay OpenCV's float32 order)."""
+    cv2 = pytest.importorskip("cv2")
+    if not scene.is_dir():
+        pytest.skip(f"real test data missing: {scene}")
+    files = sorted(p for p in scene.iterdir() if p.suffix.lower() in (".jpg", ".png"))
+    bgr = [cv2.imread(str(f)) for f in files]
+    ref = cv2.createMergeMertens().process(bgr)  # float32 BGR (H, W, 3)
+    x = torch.from_numpy(np.stack([b[..., ::-1] for b in bgr]).copy()).permute(0, 3, 1, 2)[None]
+    x = x.to(device, torch.float32) / 255.0
+    with torch.inference_mode():
+        out = FuseMertens(**OPENCV)(x)
+    ours = out[0].permute(1, 2, 0).cpu().numpy()[..., ::-1]
+    err = float(np.abs(ours - ref).max()) * 255
+    assert err <= 3.0, f"{scene.name}: max |ours - cv2| = {err:.3f}/255"
+    if device.type == "cpu":
+        assert err <= 0.01, f"{scene.name}: {err:.4f}/255 (same float32 operation order as cv2 expected)"
+    assert not math.isnan(err)

@@ -1,0 +1,283 @@
+"""Row / column histogram alignment (Guthier et al.): two 1-D searches instead of one 2-D search.
+
+Each frame is reduced to median threshold form (as in MTB, Ward 2003): pixels more than ``exclude_range`` above
+their frame's median are white, more than ``exclude_range`` below are black, the rest are ignored. The column
+histograms ``W_x(j)`` / ``B_x(j)`` count the white / black pixels of column ``j`` (the row histograms likewise per
+row). The horizontal shift maximises the normalised cross-correlation of the column histograms (seed 003, eq. 9-12)
+
+    ``NCC(s) = C / sqrt(N1 N2)``, ``C = sum_j W_r(j) W_n(j - s) + B_r(j) B_n(j - s)``,
+    ``N1 = sum_j W_r(j)^2 + B_r(j)^2``, ``N2 = sum_j W_n(j - s)^2 + B_n(j - s)^2``,
+
+with all three sums over the columns ``j`` where ``j - s`` lies in the frame (the overlap); the vertical shift
+likewise from the row histograms. When ``max_shift`` is large for the frame size (over 2% of the short side), the
+estimate is refined three times with the medians and histograms taken over the overlap of the current estimate
+only (the same scene points in both frames; the fix that also makes the robust MTB work on small frames). Cost: one pass over the pixels plus ``O((H + W) S)`` for ``S`` candidate shifts,
+so it suits video rates; it is less robust than MTB for large shifts on small images (the histograms of a shifted
+frame also count the columns that enter and leave the view).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..core.checks import check_choice, check_int, check_stack
+from ..core.errors import ConfigError
+from ..core.registry import HDROp, register_op
+from .mtb import (
+    _OVERLAP_RATIO,
+    MTB_PAIRS,
+    _check_exclude,
+    _exclude_levels,
+    _grey,
+    _medians,
+    _overlap_medians,
+    _resolve_reference,
+)
+
+__all__ = ["AlignRowColumn", "align_row_column", "row_column_histograms"]
+
+
+#: refinement rounds (small frames): thresholds and histograms over the overlap under the current estimate
+_ROUNDS = 3
+
+
+def _counts(g: torch.Tensor, exclude: int, med: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """White / black bitmaps of ``g`` ``(M, H, W)`` uint8 (median threshold, exclusion band)."""
+    med = (_medians(g, "robust") if med is None else med).reshape(-1, 1, 1)
+    hi = (med + exclude).clamp(max=255).to(torch.uint8)
+    lo = (med - exclude).clamp(0, 255).to(torch.uint8)
+    return g > hi, g < lo
+
+
+def _histograms(g: torch.Tensor, exclude: int, med: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(M, H, W)`` uint8 -> row histograms ``(M, 2, H)`` and column histograms ``(M, 2, W)`` (white, black),
+    float64 counts (thresholds at ``med`` ``(M,)`` or the frames' own medians)."""
+    h, w = g.shape[-2:]
+    white, black = _counts(g, exclude, med)
+    # counts as matrix products with ones (BLAS; exact: integers below 2^24 in float32 for frames under 16M px)
+    work = torch.float32 if h * w < (1 << 24) else torch.float64
+    both = torch.stack([white, black], dim=1).to(work)  # (M, 2, H, W)
+    rows = both @ torch.ones(w, 1, dtype=work, device=g.device)
+    cols = torch.ones(1, h, dtype=work, device=g.device) @ both
+    return rows.squeeze(-1).to(torch.float64), cols.squeeze(-2).to(torch.float64)
+
+
+def _overlap_histograms(g: torch.Tensor, est: torch.Tensor, exclude: int, moving: bool):
+    """Row and column histograms ``(M, 2, H)``, ``(M, 2, W)`` of ``g`` ``(M, H, W)`` over the pixels that overlap
+    the other frame under the shifts ``est`` ``(M, 2)``, thresholded at the median of that overlap."""
+    h, w = g.shape[-2:]
+    med = _overlap_medians(g, est, moving).reshape(-1, 1, 1)
+    hi = (med + exclude).clamp(max=255).to(torch.uint8)
+    lo = (med - exclude).clamp(0, 255).to(torch.uint8)
+    sgn = 1 if moving else -1
+    px = torch.arange(w, device=g.device) + sgn * est[:, 0:1]
+    py = torch.arange(h, device=g.device) + sgn * est[:, 1:2]
+    ok = ((py >= 0) & (py < h)).unsqueeze(-1) & ((px >= 0) & (px < w)).unsqueeze(-2)
+    both = torch.stack([(g > hi) & ok, (g < lo) & ok], dim=1)  # (M, 2, H, W)
+    return both.sum(dim=3, dtype=torch.int32).to(torch.float64), both.sum(dim=2, dtype=torch.int32).to(torch.float64)
+
+
+def row_column_histograms(
+    images: torch.Tensor, *, exclude_range: float = 4 / 255
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Guthier et al.'s row and column histograms of the median threshold bitmaps of every frame.
+
+    ``(B, N, C, H, W) -> rows (B, N, 2, H), columns (B, N, 2, W)`` float64: channel 0 counts the white pixels
+    (grey more than ``exclude_range`` above the frame's median, BT.601 8-bit grey as in
+    :func:`~torchhdr.align.mtb_grey`), channel 1 the black ones (more than ``exclude_range`` below).
+
+    Args:
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        exclude_range: noise band around the median in [0, 1] units (rounded to 8-bit levels).
+
+    Returns:
+        ``(rows, columns)`` histograms.
+
+    Raises:
+        ShapeError / DTypeError / ValueRangeError: bad stack. ConfigError: bad ``exclude_range``.
+
+    References:
+        B. Guthier, S. Kopf, W. Effelsberg, "Histogram-based image registration for real-time high dynamic range
+        videos", ICIP 2010; seed 003 (section 5.2).
+
+    Example:
+        >>> x = torch.linspace(0, 1, 64).reshape(1, 1, 1, 8, 8)
+        >>> rows, cols = row_column_histograms(x)
+        >>> rows[0, 0, 0].tolist(), cols[0, 0, 0].tolist()
+        ([0.0, 0.0, 0.0, 0.0, 8.0, 8.0, 8.0, 8.0], [4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0])
+    """
+    check_stack(images)
+    _check_exclude(exclude_range)
+    b, n, _, h, w = images.shape
+    rows, cols = _histograms(_grey(images, "robust").reshape(b * n, h, w), _exclude_levels(exclude_range))
+    return rows.reshape(b, n, 2, h), cols.reshape(b, n, 2, w)
+
+
+def _ncc_shift(ref: torch.Tensor, mov: torch.Tensor, centre: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Best 1-D shift ``(M,)`` (and its NCC) of ``mov`` ``(M, 2, L)`` to ``ref`` within ``centre +- radius``:
+    ``mov(j - s) ~ ref(j)``, sums over the overlap. ``C`` for all lags at once by FFT cross-correlation, ``N1`` /
+    ``N2`` from prefix sums of the squares: ``O(L log L)`` per pair. Ties prefer the shift nearest the centre."""
+    m, _, length = ref.shape
+    dev = ref.device
+    offs = torch.arange(-radius, radius + 1, device=dev)
+    offs = offs[offs.abs().argsort(stable=True)]  # nearest first: argmax keeps the first maximum
+    s = centre.unsqueeze(1) + offs  # (M, S)
+    inside = s.abs() < length
+    n_fft = 2 * length
+    spec = torch.fft.rfft(ref, n=n_fft) * torch.fft.rfft(mov, n=n_fft).conj()
+    corr = torch.fft.irfft(spec, n=n_fft).sum(dim=1)  # (M, 2L): corr[k] = sum_j ref(j) mov(j - k), k mod 2L
+    c = corr.gather(1, torch.remainder(s, n_fft).clamp(max=n_fft - 1))
+    zero = torch.zeros(m, 1, dtype=ref.dtype, device=dev)
+    p1 = torch.cat([zero, (ref * ref).sum(dim=1).cumsum(dim=1)], dim=1)  # (M, L + 1)
+    p2 = torch.cat([zero, (mov * mov).sum(dim=1).cumsum(dim=1)], dim=1)
+    lo1, hi1 = s.clamp(0, length), (length + s).clamp(0, length)  # reference columns j with j - s inside
+    lo2, hi2 = (-s).clamp(0, length), (length - s).clamp(0, length)  # moving columns i = j - s
+    n1 = p1.gather(1, hi1) - p1.gather(1, lo1)
+    n2 = p2.gather(1, hi2) - p2.gather(1, lo2)
+    den = (n1 * n2).clamp_min(0).sqrt()
+    ok = inside & (den > 0)
+    ncc = torch.where(ok, c / den.clamp_min(torch.finfo(den.dtype).tiny), torch.full_like(c, -1.0))
+    best = ncc.argmax(dim=1)
+    rows = torch.arange(m, device=dev)
+    return s[rows, best], ncc[rows, best]
+
+
+def _ncc_direct(ref: torch.Tensor, mov: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Reference implementation of the NCC of :func:`_ncc_shift` at shifts ``s`` ``(M, S)`` (tests)."""
+    m, _, length = ref.shape
+    j = torch.arange(length, device=ref.device)
+    src = j.reshape(1, 1, -1) - s.unsqueeze(-1)  # (M, S, L)
+    okf = ((src >= 0) & (src < length)).unsqueeze(2).to(ref.dtype)
+    idx = src.clamp(0, length - 1).unsqueeze(2).expand(m, s.shape[1], 2, length)
+    moved = torch.gather(mov.unsqueeze(1).expand(m, s.shape[1], 2, length), 3, idx) * okf
+    r = ref.unsqueeze(1) * okf
+    c = (r * moved).sum(dim=(2, 3))
+    den = ((r * r).sum(dim=(2, 3)) * (moved * moved).sum(dim=(2, 3))).sqrt()
+    return torch.where(den > 0, c / den.clamp_min(torch.finfo(den.dtype).tiny), torch.full_like(c, -1.0))
+
+
+def align_row_column(
+    images: torch.Tensor,
+    *,
+    exclude_range: float = 4 / 255,
+    max_shift: int = 48,
+    pairs: str = "neighbour",
+    reference: int | None = None,
+) -> torch.Tensor:
+    """Integer translations of every frame to the reference by row / column histogram NCC (Guthier et al.).
+
+    ``(B, N, C, H, W) -> (B, N, 2)`` long ``(dx, dy)``, the convention of :func:`~torchhdr.align.align_mtb`
+    (translate frame ``n`` by its shift to realign it). ``dx`` maximises the NCC of the column histograms, ``dy``
+    that of the row histograms (:func:`row_column_histograms`; formulas in the module docstring), each searched
+    exhaustively over ``+-max_shift``. Batched over stacks and frames. With ``pairs="neighbour"`` each frame is
+    matched with its neighbour towards the reference (frames ordered by exposure: neighbours look most alike)
+    and the shifts are summed along the chain, each frame's total kept within ``max_shift``; ``"reference"``
+    matches every frame with the reference directly. Frames without white or black pixels get shift 0.
+
+    Args:
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        exclude_range: noise band around the median in [0, 1] units.
+        max_shift: search radius in pixels (each frame's shift to the reference).
+        pairs: ``"neighbour"`` or ``"reference"``.
+        reference: reference frame (negative counts from the end); ``None`` = middle frame ``N // 2``.
+
+    Returns:
+        shifts ``(B, N, 2)`` long (reference: 0).
+
+    Raises:
+        ShapeError / DTypeError / ValueRangeError: bad stack. ConfigError: bad arguments.
+
+    References:
+        B. Guthier, S. Kopf, W. Effelsberg, "Histogram-based image registration for real-time high dynamic range
+        videos", ICIP 2010; seed 003 (section 5.2, eq. 7-12); G. Ward 2003 (median threshold bitmaps).
+
+    Example:
+        >>> from torchhdr.testing import synthetic_stack
+        >>> s = synthetic_stack(height=96, width=128, frames=3, stops=1.0, shifts=[[5, 2], [0, 0], [-3, -4]])
+        >>> align_row_column(s.images)[0].tolist()
+        [[5, 2], [0, 0], [-3, -4]]
+    """
+    check_stack(images)
+    _check_args(exclude_range, max_shift, pairs, reference)
+    b, n, _, h, w = images.shape
+    dev = images.device
+    ref = _resolve_reference(reference, n)
+    shifts = torch.zeros(b, n, 2, dtype=torch.long, device=dev)
+    others = [i for i in range(n) if i != ref]
+    if not others or b == 0 or h == 0 or w == 0:
+        return shifts
+    exclude = _exclude_levels(exclude_range)
+    small = max_shift > _OVERLAP_RATIO * min(h, w)  # large shifts for the size: overlap thresholds (as MTB)
+    g = _grey(images, "robust").reshape(b * n, h, w)
+    rows, cols = _histograms(g, exclude)  # full histograms (M, 2, H) / (M, 2, W)
+    frame = torch.arange(b, device=dev).mul_(n).unsqueeze(1)
+    if pairs == "reference":
+        partner = {i: ref for i in others}
+        rounds = [others]
+    else:
+        partner = {i: (i + 1 if i < ref else i - 1) for i in others}
+        rounds = [[i for i in others if abs(i - ref) == d] for d in range(1, max(ref, n - 1 - ref) + 1)]
+    for group in rounds:
+        par = [partner[i] for i in group]
+        i_mov = (frame + torch.tensor(group, device=dev)).reshape(-1)
+        i_ref = (frame + torch.tensor(par, device=dev)).reshape(-1)
+        prior = shifts[:, par].reshape(-1, 2)
+        cx, cy = -prior[:, 0], -prior[:, 1]
+        # 1. full histograms; 2. (large shifts for the frame size) again over the overlap of the estimate
+        sx, nx = _ncc_shift(cols.index_select(0, i_ref), cols.index_select(0, i_mov), cx, max_shift)
+        sy, ny = _ncc_shift(rows.index_select(0, i_ref), rows.index_select(0, i_mov), cy, max_shift)
+        for _ in range(_ROUNDS if small else 0):  # thresholds and histograms over the exact overlap
+            est = torch.stack([sx, sy], dim=1)
+            (rr, cr), (rm, cm) = (_overlap_histograms(g.index_select(0, i), est, exclude, mv)
+                                  for i, mv in ((i_ref, False), (i_mov, True)))
+            sx, nx = _ncc_shift(cr, cm, cx, max_shift)
+            sy, ny = _ncc_shift(rr, rm, cy, max_shift)
+        rel = torch.stack([torch.where(nx > -1, sx, cx), torch.where(ny > -1, sy, cy)], dim=1)
+        shifts[:, group] = (rel + prior).reshape(b, len(group), 2)
+    return shifts
+
+
+def _check_args(exclude_range, max_shift, pairs, reference) -> None:
+    _check_exclude(exclude_range)
+    check_int(max_shift, "max_shift", minimum=0)
+    check_choice(pairs, "pairs", MTB_PAIRS)
+    if reference is not None:
+        check_int(reference, "reference")
+
+
+@register_op(
+    "align.row_column",
+    inputs=("images",),
+    outputs=("shifts",),
+    function=align_row_column,
+    differentiable=False,
+    compilable=False,
+    deterministic=True,
+)
+class AlignRowColumn(HDROp):
+    """Row / column histogram alignment (Guthier et al.): fast integer shifts of every frame to the reference.
+
+    ``(B, N, C, H, W) -> (B, N, 2)``; see :func:`align_row_column` for the arguments.
+
+    Example:
+        >>> op = AlignRowColumn(max_shift=16)
+        >>> op(torch.rand(2, 3, 3, 32, 32)).shape
+        torch.Size([2, 3, 2])
+    """
+
+    def __init__(
+        self,
+        *,
+        exclude_range: float = 4 / 255,
+        max_shift: int = 48,
+        pairs: str = "neighbour",
+        reference: int | None = None,
+    ) -> None:
+        super().__init__()
+        if isinstance(reference, bool) or not (reference is None or isinstance(reference, int)):
+            raise ConfigError(f"reference: expected an int frame index or None, got {reference!r}")
+        _check_args(exclude_range, max_shift, pairs, reference)
+        self._store_config(exclude_range=float(exclude_range), max_shift=max_shift, pairs=pairs, reference=reference)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return align_row_column(images, **self.get_config())

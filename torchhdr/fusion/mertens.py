@@ -1,0 +1,413 @@
+"""Exposure fusion (Mertens, Kautz & Van Reeth 2007): blend the frames of a stack straight into a display image.
+
+No response curve, no radiance, no tone mapping: every pixel of every frame gets a quality weight
+
+    W_n = C_n ^ w_C  *  S_n ^ w_S  *  E_n ^ w_E
+
+from its contrast ``C`` (absolute response of a 3 x 3 Laplacian filter on the grey image), saturation ``S``
+(standard deviation of R, G, B) and well-exposedness ``E`` (``prod_c exp(-(x_c - 0.5)^2 / (2 sigma^2))``, sigma 0.2);
+the weights are normalised over the N frames (``(W_n + eps) / sum_k (W_k + eps)``, eps = 1e-12 as in OpenCV) and
+the frames are blended in a Laplacian pyramid with the Gaussian pyramid of their weights (seed 002, section 3.3.2:
+"the weight maps are smoothed by a Gaussian pyramid while the images are decomposed into Laplacian pyramids").
+
+``FuseMertens(**preset)`` with the ``opencv`` preset (``configs/ops/fusion/opencv.yaml``: exponents 1, 1, 0, grey
+with OpenCV's channel order, ``arithmetic="opencv"``, no clipping) reproduces ``cv2.createMergeMertens().process``
+on 8-bit BGR frames (measured: within 2e-4/255 on every scene of ../shared/data/fusion and on the memorial stack):
+same Laplacian (``[[0, 1, 0], [1, -4, 1], [0, 1, 0]]``, reflect-101 borders), same pyramid depth
+``floor(log2(min(H, W)))`` below the full size, same pyrDown / pyrUp, and the weights computed in OpenCV's float32
+operation order. That last part matters: in flat regions every measure is zero in exact arithmetic, OpenCV's values
+there are rounding noise (~1e-7, or exactly 0) next to its 1e-12 floor, and the normalised weights follow the noise
+(plain float arithmetic differs from cv2 by up to 150/255 on those pixels). OpenCV's saturation is
+``sqrt(sum_c (x_c - mean)^2)``, ``sqrt(C)`` x the standard deviation that the default arithmetic uses (a constant
+factor, removed by the normalisation).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+
+from ..color.luminance import LUMINANCE_WEIGHTS
+from ..core.checks import (
+    check_choice,
+    check_mask,
+    check_positive,
+    check_same_device,
+    check_stack,
+)
+from ..core.errors import ConfigError, ShapeError
+from ..core.registry import HDROp, register_op
+from .pyramids import _blend, _reflect_list, _resolve_levels, _work
+
+__all__ = ["ARITHMETIC", "GREY_WEIGHTS", "FuseMertens", "fuse_mertens", "mertens_weights", "opencv_levels"]
+
+#: named grey conversions (weights of R, G, B in torchhdr's RGB channel order)
+GREY_WEIGHTS: dict[str, tuple[float, float, float]] = {
+    "bt601": LUMINANCE_WEIGHTS["bt601"],  # (0.299, 0.587, 0.114)
+    "rec709": LUMINANCE_WEIGHTS["rec709"],
+    "mean": (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
+    # cv2.MergeMertens converts with COLOR_RGB2GRAY, but OpenCV frames are BGR: blue gets 0.299, red 0.114
+    "opencv": (0.114, 0.587, 0.299),
+}
+
+#: how the weights are computed: plain float arithmetic, or cv2.MergeMertens' float32 operation order
+ARITHMETIC = ("default", "opencv")
+
+#: added to every frame's weight before normalising (OpenCV's constant): flat regions get equal weights
+_EPS = 1e-12
+
+Grey = str | tuple | list
+
+
+def _check_grey(grey: object) -> tuple[float, float, float]:
+    if isinstance(grey, str):
+        if grey not in GREY_WEIGHTS:
+            raise ConfigError(f"grey: expected one of {', '.join(map(repr, GREY_WEIGHTS))} or 3 weights, got {grey!r}")
+        return GREY_WEIGHTS[grey]
+    if isinstance(grey, (tuple, list)) and len(grey) == 3:
+        vals = tuple(check_positive(g, "grey weight", allow_zero=True) for g in grey)
+        if sum(vals) <= 0:
+            raise ConfigError(f"grey: expected non-negative weights with a positive sum, got {list(grey)!r}")
+        return vals  # type: ignore[return-value]
+    raise ConfigError(f"grey: expected one of {', '.join(map(repr, GREY_WEIGHTS))} or 3 weights (R, G, B), got {grey!r}")
+
+
+def _check_args(
+    contrast: object, saturation: object, exposedness: object, sigma: object, grey: object, arithmetic: object
+):
+    check_choice(arithmetic, "arithmetic", ARITHMETIC)
+    return (
+        check_positive(contrast, "contrast", allow_zero=True),
+        check_positive(saturation, "saturation", allow_zero=True),
+        check_positive(exposedness, "exposedness", allow_zero=True),
+        check_positive(sigma, "sigma"),
+        _check_grey(grey),
+    )
+
+
+def _check_channels(images: torch.Tensor) -> None:
+    if images.shape[2] not in (1, 3):
+        raise ShapeError(f"images: expected C = 1 (grey) or 3 (RGB) channels, got shape {tuple(images.shape)}")
+
+
+@functools.lru_cache(maxsize=64)
+def _f32(v: float) -> float:
+    """``v`` rounded to float32 (OpenCV's float constants); cached (called per chunk)."""
+    return float(torch.tensor(v, dtype=torch.float32))
+
+
+def opencv_levels(images: torch.Tensor) -> torch.Tensor:
+    """float32 frames as cv2.MergeMertens sees them: 8-bit levels ``q = round(255 x)`` times ``float32(1 / 255)``.
+
+    ``(...) -> (...)`` float32. OpenCV's ``convertTo(CV_32F, 1 / 255)`` differs from ``q / 255`` in the last bit for
+    about half the levels, which changes its rounding noise (see :func:`mertens_weights`).
+
+    Example:
+        >>> opencv_levels(torch.tensor([0.0, 1.0, 128 / 255])).mul(255).round().tolist()
+        [0.0, 255.0, 128.0]
+    """
+    q = images.to(torch.float32).mul(255.0).round_()
+    return q.mul_(_f32(1.0 / 255.0))
+
+
+#: pixels per chunk of rows (all frames together) in the weight computation: chunks stay in cache (~35 ops run
+#: on each); measured at 1024x768, N = 3
+_CHUNK_PIXELS = 1 << 16
+
+
+def _rows(x: torch.Tensor, r0: int, r1: int) -> torch.Tensor:
+    """Rows ``r0 - 1 .. r1`` of ``x`` (..., H, W) with reflect-101 beyond the image."""
+    h = x.shape[-2]
+    if r0 >= 1 and r1 + 1 <= h:
+        return x[..., r0 - 1 : r1 + 1, :]
+    idx = _reflect_list(h, range(r0 - 1, r1 + 1))
+    return x.index_select(-2, torch.tensor(idx, device=x.device))
+
+
+def _chunk_weight(
+    xh: torch.Tensor, wc: float, ws: float, we: float, sigma: float, gw: tuple[float, float, float], opencv: bool
+) -> torch.Tensor:
+    """Unnormalised weight ``(B, 1, R, W)`` of a chunk of rows ``xh`` ``(B, C, R + 2, W)`` (one halo row above and
+    below; work dtype, float32 for ``opencv``).
+
+    ``opencv`` replays cv2.MergeMertens' float32 operation order. Where a measure is zero in exact arithmetic (flat
+    or grey regions) OpenCV's value is rounding noise (~1e-7) or exactly zero depending on that order, and its
+    normalised weights follow the noise; the same order gives the same noise: 8-bit levels times float32(1/255),
+    grey ``fma(R, w_R, fma(B, w_B, G w_G))`` (its SIMD ``cvtColor``), Laplacian
+    ``(((up + left) - 4 centre) + right) + down`` (``filter2D`` over the kernel's non-zero taps), mean
+    ``((B + G) + R) * float32(1/3)``, saturation ``sqrt(((dB^2 + dG^2) + dR^2))``."""
+    ip = not (torch.is_grad_enabled() and xh.requires_grad)  # in place only where autograd does not need inputs
+    if opencv:
+        xh = opencv_levels(xh)
+    b, c, rr, w = xh.shape
+    xi = xh[..., 1:-1, :]
+    wt = None
+    if wc != 0.0:
+        gp = xh.new_empty(b, 1, rr, w + 2)
+        gi = gp[..., 1 : w + 1]
+        if c == 1:
+            gi.copy_(xh)
+        elif opencv:
+            t64 = torch.mul(xh[:, 1:2], _f32(gw[1])).double()
+            t64.add_(xh[:, 2:3], alpha=_f32(gw[2]))  # exact product, one rounding in float64, then to float32
+            gi.copy_(t64)
+            t64.copy_(gi).add_(xh[:, 0:1], alpha=_f32(gw[0]))
+            gi.copy_(t64)
+            del t64
+        else:
+            gi.copy_(xh[:, 0:1] * gw[0])
+            gi.add_(xh[:, 1:2], alpha=gw[1]).add_(xh[:, 2:3], alpha=gw[2])
+        q = 2 if w > 1 else 1
+        gp[..., 0:1] = gp[..., q : q + 1]
+        gp[..., w + 1 : w + 2] = gp[..., w - 1 : w] if w > 1 else gp[..., 1:2]
+        lap = gp[..., :-2, 1:-1] + gp[..., 1:-1, :-2]
+        lap.add_(gp[..., 1:-1, 1:-1], alpha=-4.0).add_(gp[..., 1:-1, 2:]).add_(gp[..., 2:, 1:-1])
+        del gp, gi
+        lap = lap.abs_() if ip else lap.abs()
+        wt = lap if wc == 1.0 else (lap.pow_(wc) if ip else lap.pow(wc))
+    if ws != 0.0 and c == 3:
+        if opencv:
+            red, green, blue = xi[:, 0:1], xi[:, 1:2], xi[:, 2:3]
+            mean = blue + green
+            mean.add_(red).mul_(_f32(1.0 / 3.0))
+            sat = None
+            for ch in (blue, green, red):
+                d = ch - mean
+                d = d.mul_(d) if ip else d * d
+                sat = d if sat is None else sat.add_(d)
+        else:
+            d = xi - xi.mean(dim=1, keepdim=True)
+            d = d.square_() if ip else d.square()
+            sat = d.mean(dim=1, keepdim=True)
+        sat = sat.sqrt_() if ip else sat.sqrt()
+        if ws != 1.0:
+            sat = sat.pow_(ws) if ip else sat.pow(ws)
+        wt = sat if wt is None else wt.mul_(sat)
+    if we != 0.0:
+        d = xi - 0.5
+        d = d.square_() if ip else d.square()
+        e = d.sum(dim=1, keepdim=True).mul_(-we / (2.0 * sigma * sigma))
+        e = e.exp_() if ip else e.exp()  # prod_c exp(-(x_c - 0.5)^2 / (2 sigma^2)) ^ we
+        wt = e if wt is None else wt.mul_(e)
+    if wt is None:
+        wt = torch.ones_like(xi[:, :1])
+    return wt
+
+
+def _weights(
+    images: torch.Tensor,
+    mask: torch.Tensor | None,
+    wc: float,
+    ws: float,
+    we: float,
+    sigma: float,
+    gw,
+    arithmetic: str = "default",
+) -> torch.Tensor:
+    """Normalised weights ``(B, N, 1, H, W)`` in the work dtype (float32 for ``opencv``); no checks."""
+    b, n, _, h, w = images.shape
+    opencv = arithmetic == "opencv"
+    wk = torch.float32 if opencv else _work(images.dtype)
+    out = torch.empty(b, n, 1, h, w, dtype=wk, device=images.device)
+    if out.numel() == 0:
+        return out
+    # all frames of all stacks at once, chunk by chunk of rows (few Python calls, cache-sized temporaries)
+    x = images.flatten(0, 1)
+    flat = out.flatten(0, 1)
+    step = max(2, _CHUNK_PIXELS // max(w * b * n, 1))
+    for r0 in range(0, h, step):
+        r1 = min(h, r0 + step)
+        wt = _chunk_weight(_rows(x, r0, r1).to(wk), wc, ws, we, sigma, gw, opencv)
+        flat[:, :, r0:r1] = wt.add_(_EPS)
+    if mask is not None:
+        m = mask.all(dim=2, keepdim=True) if mask.shape[2] > 1 else mask
+        out.masked_fill_(~m, 0.0)
+    total = out.sum(dim=1, keepdim=True).clamp_min_(torch.finfo(wk).tiny)
+    return out.div_(total) if not out.requires_grad else out / total
+
+
+def mertens_weights(
+    images: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    *,
+    contrast: float = 1.0,
+    saturation: float = 1.0,
+    exposedness: float = 1.0,
+    sigma: float = 0.2,
+    grey: Grey = "bt601",
+    arithmetic: str = "default",
+) -> torch.Tensor:
+    """Mertens et al. 2007 quality weights, normalised over the frames.
+
+    ``(B, N, C, H, W)[, mask (B, N, 1, H, W)] -> (B, N, 1, H, W)``:
+    ``W_n = |Laplacian(grey_n)| ^ contrast * std_c(x_n) ^ saturation * (prod_c exp(-(x_c - 0.5)^2 / (2 sigma^2)))
+    ^ exposedness``, then ``w_n = (W_n + eps) / sum_k (W_k + eps)`` with ``eps = 1e-12`` (so flat, grey or clipped
+    regions, where every ``W_n`` is 0, get equal weights). An exponent 0 switches its measure off. The Laplacian
+    is the 3 x 3 kernel ``[[0, 1, 0], [1, -4, 1], [0, 1, 0]]`` with reflect-101 borders; for ``C = 1`` the grey
+    image is the frame and the saturation factor is 1. Where ``mask`` is False the weight is 0 (the others are
+    renormalised); a pixel valid in no frame has zero weight in every frame.
+
+    Args:
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``C`` in (1, 3), RGB order.
+        mask: optional bool ``(B, N, 1, H, W)`` (or ``(B, N, C, H, W)``: a pixel counts where all its channels are
+            valid), True = valid.
+        contrast: exponent ``w_C >= 0`` of the contrast measure.
+        saturation: exponent ``w_S >= 0`` of the saturation measure.
+        exposedness: exponent ``w_E >= 0`` of the well-exposedness measure.
+        sigma: width (> 0) of the well-exposedness Gaussian around 0.5.
+        grey: grey conversion for the contrast measure: ``"bt601"`` (0.299, 0.587, 0.114), ``"rec709"``,
+            ``"mean"``, ``"opencv"`` (0.114, 0.587, 0.299: what cv2.MergeMertens computes on BGR frames), or three
+            weights (R, G, B).
+        arithmetic: ``"default"`` (plain float arithmetic in the work dtype) or ``"opencv"``: float32 in
+            cv2.MergeMertens' operation order on OpenCV's 8-bit levels (see :func:`opencv_levels`), because where
+            a measure vanishes in exact arithmetic (flat regions) OpenCV's weights follow its rounding noise, and
+            only the same order reproduces them. 8-bit data only (as cv2.MergeMertens).
+
+    Returns:
+        weights ``(B, N, 1, H, W)``, >= 0, summing to 1 over N (0 where no frame is valid); float32 (float64 for
+        float64 input with the default arithmetic) on the device of ``images``.
+
+    Raises:
+        ShapeError / DTypeError / ValueRangeError: bad stack (not 5-D float in [0, 1], ``C`` not 1 or 3) or mask.
+        DeviceError: mask on another device.
+        ConfigError: negative exponents, ``sigma <= 0``, unknown ``grey`` or ``arithmetic``.
+
+    References:
+        T. Mertens, J. Kautz, F. Van Reeth, "Exposure fusion", Pacific Graphics 2007, section 3.1; seed 002
+        (section 3.3.2).
+
+    Example:
+        >>> w = mertens_weights(torch.rand(2, 3, 3, 16, 16))
+        >>> w.shape, bool(torch.allclose(w.sum(dim=1), torch.ones(2, 1, 16, 16)))
+        (torch.Size([2, 3, 1, 16, 16]), True)
+    """
+    check_stack(images)
+    _check_channels(images)
+    wc, ws, we, sg, gw = _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
+    if mask is not None:
+        check_mask(mask, images.shape)
+        check_same_device("images", images, "mask", mask)
+        mask = mask.expand(*images.shape[:2], mask.shape[2], *images.shape[3:])
+    return _weights(images, mask, wc, ws, we, sg, gw, arithmetic)
+
+
+def fuse_mertens(
+    images: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    *,
+    contrast: float = 1.0,
+    saturation: float = 1.0,
+    exposedness: float = 1.0,
+    sigma: float = 0.2,
+    grey: Grey = "bt601",
+    levels: int | None = None,
+    clip: bool = True,
+    arithmetic: str = "default",
+) -> torch.Tensor:
+    """Exposure fusion (Mertens et al. 2007): a display image blended directly from the exposure stack.
+
+    ``(B, N, C, H, W)[, mask (B, N, 1, H, W)] -> (B, C, H, W)``: :func:`mertens_weights`, then
+    :func:`~torchhdr.fusion.laplacian_blend` (Laplacian pyramids of the frames, Gaussian pyramids of the weights,
+    any H x W). Paper defaults: exponents (1, 1, 1), sigma 0.2, clipped to [0, 1]. Preset ``opencv``
+    (exponents 1, 1, 0, ``grey="opencv"``, ``arithmetic="opencv"``, ``clip=False``) matches
+    ``cv2.createMergeMertens().process`` on 8-bit BGR frames (to ~2e-4/255 on real data). Fusing N copies of one
+    image returns that image. Works in float32 (float64 stays float64) and keeps one
+    blended pyramid in memory, accumulating the frames one by one.
+
+    Args:
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``C`` in (1, 3), any frame order.
+        mask: optional bool ``(B, N, 1, H, W)``, True = valid (e.g. from align.warp); invalid pixels get weight 0.
+        contrast, saturation, exposedness: exponents (>= 0) of the three quality measures.
+        sigma: width of the well-exposedness Gaussian (> 0).
+        grey: grey conversion of the contrast measure (see :func:`mertens_weights`).
+        levels: pyramid levels (>= 1) including the full size; ``None`` = ``floor(log2(min(H, W))) + 1`` (OpenCV).
+        clip: clamp the result to [0, 1] (the blend can overshoot slightly; OpenCV does not clip).
+        arithmetic: ``"default"`` or ``"opencv"`` (the weights in cv2.MergeMertens' float32 operation order; see
+            :func:`mertens_weights`).
+
+    Returns:
+        fused image ``(B, C, H, W)``, dtype and device of ``images``.
+
+    Raises:
+        ShapeError / DTypeError / ValueRangeError: bad stack or mask.
+        DeviceError: mask on another device.
+        ConfigError: bad exponents, sigma, grey, levels, clip or arithmetic.
+
+    References:
+        T. Mertens, J. Kautz, F. Van Reeth, "Exposure fusion", Pacific Graphics 2007; seed 002 (section 3.3.2).
+
+    Example:
+        >>> x = torch.rand(1, 1, 3, 24, 32).expand(1, 3, 3, 24, 32)
+        >>> torch.allclose(fuse_mertens(x), x[:, 0], atol=1e-5)
+        True
+    """
+    check_stack(images)
+    _check_channels(images)
+    wc, ws, we, sg, gw = _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
+    b, n, _, h, w = images.shape
+    if h < 1 or w < 1:
+        raise ShapeError(f"images: expected H, W >= 1, got shape {tuple(images.shape)}")
+    nl = _resolve_levels(levels, h, w)
+    if not isinstance(clip, bool):
+        raise ConfigError(f"clip: expected a bool, got {clip!r}")
+    if mask is not None:
+        check_mask(mask, images.shape)
+        check_same_device("images", images, "mask", mask)
+        mask = mask.expand(b, n, mask.shape[2], h, w)
+    weights = _weights(images, mask, wc, ws, we, sg, gw, arithmetic)
+    out = _blend(images, weights, nl)
+    del weights
+    if clip:
+        out = out.clamp_(0.0, 1.0) if not out.requires_grad else out.clamp(0.0, 1.0)
+    return out
+
+
+@register_op(
+    "fusion.mertens",
+    inputs=("images",),
+    outputs=("ldr",),
+    function=fuse_mertens,
+    optional_inputs=("mask",),
+    differentiable=True,
+    compilable=False,
+    deterministic=True,
+)
+class FuseMertens(HDROp):
+    """Exposure fusion (Mertens et al. 2007) of a stack into a display image; preset ``opencv`` = cv2.MergeMertens.
+
+    ``(B, N, C, H, W) -> (B, C, H, W)``; see :func:`fuse_mertens` for the arguments.
+
+    Example:
+        >>> op = FuseMertens(exposedness=0.0, grey="opencv", clip=False, arithmetic="opencv")
+        >>> op(torch.rand(2, 3, 3, 16, 16)).shape
+        torch.Size([2, 3, 16, 16])
+    """
+
+    def __init__(
+        self,
+        *,
+        contrast: float = 1.0,
+        saturation: float = 1.0,
+        exposedness: float = 1.0,
+        sigma: float = 0.2,
+        grey: Grey = "bt601",
+        levels: int | None = None,
+        clip: bool = True,
+        arithmetic: str = "default",
+    ) -> None:
+        super().__init__()
+        _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
+        if levels is not None:
+            _resolve_levels(levels, 1, 1)
+        if not isinstance(clip, bool):
+            raise ConfigError(f"clip: expected a bool, got {clip!r}")
+        if isinstance(grey, tuple):
+            grey = list(grey)  # YAML-friendly
+        self._store_config(
+            contrast=contrast, saturation=saturation, exposedness=exposedness, sigma=sigma, grey=grey,
+            levels=levels, clip=clip, arithmetic=arithmetic,
+        )
+
+    def forward(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return fuse_mertens(images, mask, **self.get_config())

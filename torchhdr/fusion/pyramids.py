@@ -1,0 +1,560 @@
+"""Gaussian and Laplacian image pyramids (Burt & Adelson 1983) with OpenCV's sizes and borders, and pyramid blending.
+
+Reduce (:func:`pyr_down`): blur with the separable 5-tap binomial kernel ``[1, 4, 6, 4, 1] / 16`` under reflect-101
+borders (OpenCV's ``BORDER_DEFAULT``: ``x[-1] = x[1]``), keep the even samples; a side of ``n`` pixels becomes
+``(n + 1) // 2``, so every size works (odd sizes keep their last sample). Expand (:func:`pyr_up`): insert zeros
+between the samples, blur with ``4 x`` the same kernel under reflect-101 borders of the zero-inserted signal, crop to
+the requested size (``2 n - 1`` or ``2 n``) -- written in its polyphase form (even outputs ``(x[i-1] + 6 x[i] +
+x[i+1]) / 8``, odd outputs ``(x[i] + x[i+1]) / 2``, ``x[-1] = x[1]``, ``x[n] = x[n-1]``), which is what
+``cv2.pyrDown`` / ``cv2.pyrUp`` compute. Laplacian levels are ``G_l - expand(G_{l+1})`` and the coarsest level is
+the Gaussian residual, so :func:`laplacian_collapse` reconstructs the input exactly (up to rounding) for any size.
+
+:func:`laplacian_blend` blends N images with N weight maps level by level (Burt & Adelson 1983, Mertens et al. 2007)
+and keeps only ONE blended pyramid in memory: frames are decomposed and accumulated one after the other.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+from ..core.checks import (
+    check_float,
+    check_int,
+    check_ndim,
+    check_same_device,
+    check_stack,
+    check_values,
+)
+from ..core.errors import ConfigError, ShapeError
+
+__all__ = [
+    "default_levels",
+    "gaussian_pyramid",
+    "laplacian_blend",
+    "laplacian_collapse",
+    "laplacian_pyramid",
+    "pyr_down",
+    "pyr_up",
+]
+
+
+def _work(dtype: torch.dtype) -> torch.dtype:
+    return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+def _check_image4(x: object, name: str) -> torch.Tensor:
+    check_float(x, name)
+    check_ndim(x, 4, name, "(B, C, H, W)")
+    if x.shape[-1] < 1 or x.shape[-2] < 1:
+        raise ShapeError(f"{name}: expected H, W >= 1, got shape {tuple(x.shape)}")
+    return x
+
+
+class _Workspace:
+    """Reusable scratch buffers, one flat storage per name viewed to each requested shape.
+
+    Large CPU allocations are expensive (fresh pages fault in one by one: an elementwise op into a new 9 MB tensor
+    measured 4x slower than into a reused one), so the blend reuses its buffers across levels and frames. Each name
+    is first requested at its largest size (the finest level), so later views fit."""
+
+    def __init__(self, device: torch.device, dtype: torch.dtype) -> None:
+        self.device, self.dtype = device, dtype
+        self._bufs: dict[str, torch.Tensor] = {}
+
+    def get(self, name: str, shape: Sequence[int]) -> torch.Tensor:
+        numel = math.prod(shape)
+        buf = self._bufs.get(name)
+        if buf is None or buf.numel() < numel:
+            buf = torch.empty(numel, dtype=self.dtype, device=self.device)
+            self._bufs[name] = buf
+        return buf[:numel].view(*shape)
+
+
+def _buffer(ws: _Workspace | None, name: str, shape: Sequence[int], like: torch.Tensor) -> torch.Tensor:
+    return like.new_empty(shape) if ws is None else ws.get(name, shape)
+
+
+def _sum5(o: torch.Tensor, t: Sequence[torch.Tensor], fast: bool) -> torch.Tensor:
+    """``o = t0 + 4 t1 + 6 t2 + 4 t3 + t4`` (into ``o``; autograd-safe when not ``fast``)."""
+    if fast:
+        torch.add(t[0], t[4], out=o)
+    else:
+        o.copy_(t[0] + t[4])
+    return o.add_(t[2], alpha=6.0).add_(t[1], alpha=4.0).add_(t[3], alpha=4.0)
+
+
+def _reflect_list(n: int, idx: Sequence[int]) -> list[int]:
+    if n == 1:
+        return [0] * len(idx)
+    period = 2 * (n - 1)
+    out = []
+    for i in idx:
+        i %= period
+        out.append(period - i if i >= n else i)
+    return out
+
+
+_TAPS = (1.0, 4.0, 6.0, 4.0, 1.0)
+
+
+#: elements per chunk of rows in the workspace (no-autograd) path: the chunk's temporaries stay in cache (measured
+#: ~2x faster elementwise ops than on whole 1024x768 RGB levels)
+_CHUNK_ELEMS = 1 << 17
+
+
+def _down_rows(x: torch.Tensor, c0: int, c1: int, v: torch.Tensor, out: torch.Tensor, fast: bool) -> None:
+    """Output rows ``[c0, c1)`` of pyr_down(x) (unscaled, x 256) into ``out`` (.., c1 - c0, mw); ``v`` is a
+    (.., c1 - c0, w + 4) scratch for the vertical pass."""
+    h, w = x.shape[-2:]
+    mw = out.shape[-1]
+    vc = v[..., 2 : w + 2]
+    i0, i1 = max(c0, 1), min(c1, (h - 3) // 2 + 1)  # rows whose 5 taps lie inside the image
+    if i1 > i0:
+        _sum5(vc[..., i0 - c0 : i1 - c0, :], [x[..., 2 * i0 + k - 2 : 2 * i1 + k - 3 : 2, :] for k in range(5)], fast)
+    else:
+        i0 = i1 = c0
+    border = [i for i in range(c0, c1) if not i0 <= i < i1]
+    if border:
+        idx = [j for i in border for j in _reflect_list(h, range(2 * i - 2, 2 * i + 3))]
+        rows = x.index_select(-2, torch.tensor(idx, device=x.device)).unflatten(-2, (len(border), 5))
+        taps = torch.tensor(_TAPS, dtype=x.dtype, device=x.device).view(5, 1)
+        edge = (rows * taps).sum(dim=-2)  # (.., len(border), w)
+        before = [j for j, i in enumerate(border) if i < i0]
+        if before:
+            vc[..., 0 : len(before), :] = edge[..., 0 : len(before), :]
+        if len(border) > len(before):
+            vc[..., i1 - c0 : c1 - c0, :] = edge[..., len(before) :, :]
+    cols = _reflect_list(w, [-2, -1, w, w + 1])
+    v[..., 0:2] = vc[..., cols[0:2]]
+    v[..., w + 2 : w + 4] = vc[..., cols[2:4]]
+    _sum5(out, [v[..., k : k + 2 * mw - 1 : 2] for k in range(5)], fast)
+
+
+def _down(x: torch.Tensor, ws: _Workspace | None = None, name: str = "d") -> torch.Tensor:
+    """pyr_down without checks; ``x`` (..., H, W). With a workspace: no allocation, chunks of rows, result in
+    buffer ``name`` (valid until the next call with that name); without: fresh tensors, autograd-safe."""
+    *lead, h, w = x.shape
+    mh, mw = (h + 1) // 2, (w + 1) // 2
+    out = _buffer(ws, name, (*lead, mh, mw), x)
+    if ws is None:
+        _down_rows(x, 0, mh, x.new_empty(*lead, mh, w + 4), out, False)
+    else:
+        per_row = max(1, math.prod(lead) * (w + 4))
+        step = max(1, _CHUNK_ELEMS // per_row)
+        for c0 in range(0, mh, step):
+            c1 = min(mh, c0 + step)
+            _down_rows(x, c0, c1, ws.get("v", (*lead, c1 - c0, w + 4)), out[..., c0:c1, :], True)
+    return out.mul_(1.0 / 256.0)
+
+
+def _up_apply(x: torch.Tensor, size: Sequence[int], ws: _Workspace, consume, name: str = "u") -> None:
+    """pyr_up(x) x 64 in chunks of output rows: ``consume(r0, r1, u)`` gets rows ``[r0, r1)`` of the expanded
+    image (unscaled, a workspace view valid during the call). Nothing full-size is written: the consumer's
+    operands and the chunk stay in cache."""
+    *lead, h, w = x.shape
+    th, tw = size
+    per_row = max(1, math.prod(lead) * 4 * (w + 1))
+    step = max(1, _CHUNK_ELEMS // per_row)
+    lo, hi = (1 if h > 1 else 0), h - 1
+    for a in range(0, h, step):
+        b = min(h, a + step)
+        r0, r1 = 2 * a, min(2 * b, th)
+        if r0 >= r1:
+            break
+        n = b - a
+        xp = ws.get(name + "p", (*lead, n + 2, w + 2))
+        if a >= 1 and b <= h - 1:
+            xp[..., :, 1 : w + 1] = x[..., a - 1 : b + 1, :]
+        else:
+            idx = [lo if r < 0 else (hi if r > h - 1 else r) for r in range(a - 1, b + 1)]
+            xp[..., :, 1 : w + 1] = x.index_select(-2, torch.tensor(idx, device=x.device))
+        q = 2 if w > 1 else 1
+        xp[..., :, 0:1] = xp[..., :, q : q + 1]
+        xp[..., :, w + 1 : w + 2] = xp[..., :, w : w + 1]
+        hx = ws.get(name + "h", (*lead, n + 2, w, 2))
+        le, mm, ri = xp[..., :, :-2], xp[..., :, 1:-1], xp[..., :, 2:]
+        torch.add(le, ri, out=hx[..., 0]).add_(mm, alpha=6.0)
+        torch.add(mm, ri, out=hx[..., 1]).mul_(4.0)
+        hv = hx.view(*lead, n + 2, 2 * w)
+        top, mid, bot = hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :]
+        out = ws.get(name + "x", (*lead, n, 2, 2 * w))
+        torch.add(top, bot, out=out[..., 0, :]).add_(mid, alpha=6.0)
+        torch.add(mid, bot, out=out[..., 1, :]).mul_(4.0)
+        u = out.view(*lead, 2 * n, 2 * w)[..., : r1 - r0, :tw]
+        consume(r0, r1, u)
+
+
+def _up(x: torch.Tensor, size: Sequence[int], ws: _Workspace | None = None, name: str = "u") -> torch.Tensor:
+    """pyr_up without checks and WITHOUT the final 1/64 (callers fold it into their next op)."""
+    fast = ws is not None
+    *lead, h, w = x.shape
+    xp = _buffer(ws, name + "p", (*lead, h + 2, w + 2), x)
+    xp[..., 1 : h + 1, 1 : w + 1] = x
+    r = 1 if h > 1 else 0
+    xp[..., 0:1, 1 : w + 1] = x[..., r : r + 1, :]  # x[-1] = x[1]
+    xp[..., h + 1 : h + 2, 1 : w + 1] = x[..., h - 1 : h, :]  # x[h] = x[h-1]
+    q = 2 if w > 1 else 1
+    xp[..., :, 0:1] = xp[..., :, q : q + 1]
+    xp[..., :, w + 1 : w + 2] = xp[..., :, w : w + 1]
+    if fast:  # horizontal pass first (strided writes on the small input), then contiguous row interleave
+        hx = ws.get(name + "h", (*lead, h + 2, w, 2))
+        le, mm, ri = xp[..., :, :-2], xp[..., :, 1:-1], xp[..., :, 2:]
+        torch.add(le, ri, out=hx[..., 0]).add_(mm, alpha=6.0)
+        torch.add(mm, ri, out=hx[..., 1]).mul_(4.0)
+        hv = hx.view(*lead, h + 2, 2 * w)
+        top, mid, bot = hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :]
+        out = ws.get(name + "x", (*lead, h, 2, 2 * w))
+        torch.add(top, bot, out=out[..., 0, :]).add_(mid, alpha=6.0)
+        torch.add(mid, bot, out=out[..., 1, :]).mul_(4.0)
+    else:  # autograd: out of place, interleaved by stacking
+        top, mid, bot = xp[..., :-2, :], xp[..., 1:-1, :], xp[..., 2:, :]
+        phases = []
+        for vv in (top + bot + 6.0 * mid, 4.0 * (mid + bot)):
+            le, mm, ri = vv[..., :-2], vv[..., 1:-1], vv[..., 2:]
+            phases.append(torch.stack([le + ri + 6.0 * mm, 4.0 * (mm + ri)], dim=-1))
+        out = torch.stack(phases, dim=-3)
+    out = out.view(*lead, 2 * h, 2 * w)
+    th, tw = size
+    return out if (th, tw) == (2 * h, 2 * w) else out[..., :th, :tw]
+
+
+def _check_up_size(shape: Sequence[int], size: object) -> tuple[int, int]:
+    h, w = shape[-2:]
+    if size is None:
+        return 2 * h, 2 * w
+    if (
+        not isinstance(size, (tuple, list))
+        or len(size) != 2
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in size)
+    ):
+        raise ConfigError(f"size: expected (height, width) ints or None, got {size!r}")
+    th, tw = size
+    if th not in (2 * h - 1, 2 * h) or tw not in (2 * w - 1, 2 * w):
+        raise ShapeError(
+            f"size: expected (2H or 2H-1, 2W or 2W-1) = ({2 * h} or {2 * h - 1}, {2 * w} or {2 * w - 1}) for an "
+            f"input of H x W = {h} x {w}, got {tuple(size)}"
+        )
+    return th, tw
+
+
+def pyr_down(image: torch.Tensor) -> torch.Tensor:
+    """Blur with the 5-tap binomial kernel and halve: ``(B, C, H, W) -> (B, C, (H + 1) // 2, (W + 1) // 2)``.
+
+    Same result as ``cv2.pyrDown`` (reflect-101 borders, even samples kept).
+
+    Args:
+        image: float tensor ``(B, C, H, W)``, any values.
+
+    Returns:
+        the reduced image, dtype and device of ``image``.
+
+    Raises:
+        DTypeError / ShapeError: not a 4-D floating-point tensor.
+
+    References:
+        P. J. Burt and E. H. Adelson, "The Laplacian pyramid as a compact image code", IEEE Trans. Commun. 31(4),
+        1983.
+
+    Example:
+        >>> pyr_down(torch.ones(1, 3, 97, 61)).shape
+        torch.Size([1, 3, 49, 31])
+    """
+    _check_image4(image, "image")
+    dt = image.dtype
+    return _down(image.to(_work(dt))).to(dt)
+
+
+def pyr_up(image: torch.Tensor, size: tuple[int, int] | None = None) -> torch.Tensor:
+    """Upsample by two and blur: ``(B, C, h, w) -> (B, C, H, W)`` with ``H`` in ``(2h - 1, 2h)`` (same for W).
+
+    Same result as ``cv2.pyrUp(image, dstsize=(W, H))``: zeros inserted, blurred with ``4 x [1, 4, 6, 4, 1] / 16``
+    under reflect-101 borders, cropped to ``size``. Constants stay constant.
+
+    Args:
+        image: float tensor ``(B, C, h, w)``.
+        size: output ``(H, W)``; ``None`` = ``(2h, 2w)``.
+
+    Returns:
+        the expanded image, dtype and device of ``image``.
+
+    Raises:
+        DTypeError / ShapeError: not a 4-D floating-point tensor, or ``size`` not ``2n`` / ``2n - 1``.
+        ConfigError: ``size`` is not a pair of ints.
+
+    Example:
+        >>> pyr_up(torch.ones(1, 1, 49, 31), (97, 61)).shape
+        torch.Size([1, 1, 97, 61])
+    """
+    _check_image4(image, "image")
+    size = _check_up_size(image.shape, size)
+    dt = image.dtype
+    return _up(image.to(_work(dt)), size).mul(1.0 / 64.0).to(dt)
+
+
+def default_levels(height: int, width: int) -> int:
+    """OpenCV's pyramid depth for ``H x W``: ``floor(log2(min(H, W))) + 1`` levels (full size included).
+
+    Example:
+        >>> default_levels(768, 1024), default_levels(720, 1080), default_levels(1, 5)
+        (10, 10, 1)
+    """
+    m = min(check_int(height, "height", minimum=1), check_int(width, "width", minimum=1))
+    return int(math.log(m) / math.log(2.0)) + 1
+
+
+def _resolve_levels(levels: int | None, h: int, w: int) -> int:
+    if levels is None:
+        return default_levels(h, w)
+    return check_int(levels, "levels", minimum=1)
+
+
+def gaussian_pyramid(image: torch.Tensor, *, levels: int | None = None) -> list[torch.Tensor]:
+    """Gaussian pyramid ``[G_0 = image, G_1 = pyr_down(G_0), ...]`` of ``levels`` images.
+
+    ``(B, C, H, W) -> [(B, C, H, W), (B, C, (H + 1) // 2, (W + 1) // 2), ...]`` (as ``cv2.buildPyramid`` with
+    ``maxlevel = levels - 1``). Levels may shrink to 1 x 1 and stay there.
+
+    Args:
+        image: float tensor ``(B, C, H, W)``.
+        levels: number of levels (>= 1, the input included); ``None`` = :func:`default_levels`.
+
+    Returns:
+        list of ``levels`` tensors, dtype and device of ``image`` (level 0 is ``image`` itself, not a copy).
+
+    Raises:
+        DTypeError / ShapeError: bad ``image``.
+        ConfigError: bad ``levels``.
+
+    Example:
+        >>> [tuple(g.shape[-2:]) for g in gaussian_pyramid(torch.rand(1, 3, 13, 8), levels=4)]
+        [(13, 8), (7, 4), (4, 2), (2, 1)]
+    """
+    _check_image4(image, "image")
+    n = _resolve_levels(levels, *image.shape[-2:])
+    dt, wk = image.dtype, _work(image.dtype)
+    pyr = [image]
+    cur = image.to(wk)
+    for _ in range(n - 1):
+        cur = _down(cur)
+        pyr.append(cur.to(dt))
+    return pyr
+
+
+def laplacian_pyramid(image: torch.Tensor, *, levels: int | None = None) -> list[torch.Tensor]:
+    """Laplacian pyramid ``[G_0 - up(G_1), ..., G_{L-2} - up(G_{L-1}), G_{L-1}]``.
+
+    ``(B, C, H, W) -> list of levels``, sizes as in :func:`gaussian_pyramid`; the last level is the Gaussian
+    residual, so :func:`laplacian_collapse` returns ``image`` (exact up to rounding).
+
+    Args:
+        image: float tensor ``(B, C, H, W)``.
+        levels: number of levels (>= 1); ``None`` = :func:`default_levels`.
+
+    Returns:
+        list of ``levels`` tensors, dtype and device of ``image``.
+
+    Raises:
+        DTypeError / ShapeError: bad ``image``.
+        ConfigError: bad ``levels``.
+
+    References:
+        P. J. Burt and E. H. Adelson, "The Laplacian pyramid as a compact image code", IEEE Trans. Commun. 31(4),
+        1983.
+
+    Example:
+        >>> x = torch.rand(2, 3, 97, 61)
+        >>> torch.allclose(laplacian_collapse(laplacian_pyramid(x)), x, atol=1e-6)
+        True
+    """
+    _check_image4(image, "image")
+    n = _resolve_levels(levels, *image.shape[-2:])
+    dt, wk = image.dtype, _work(image.dtype)
+    cur = image.to(wk)
+    out = []
+    for _ in range(n - 1):
+        nxt = _down(cur)
+        out.append(torch.add(cur, _up(nxt, tuple(cur.shape[-2:])), alpha=-1.0 / 64.0).to(dt))
+        cur = nxt
+    out.append(cur.to(dt))
+    return out
+
+
+def laplacian_collapse(pyramid: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Reconstruct an image from its Laplacian pyramid: ``G_l = L_l + pyr_up(G_{l+1})`` from coarse to fine.
+
+    ``[(B, C, H, W), (B, C, (H + 1) // 2, ...), ...] -> (B, C, H, W)``.
+
+    Args:
+        pyramid: non-empty list of float tensors ``(B, C, h_l, w_l)`` whose sizes follow :func:`pyr_down`.
+
+    Returns:
+        the image ``(B, C, H, W)``, dtype and device of the first level.
+
+    Raises:
+        DTypeError / ShapeError: a level is not a float 4-D tensor or its size does not fit the level above.
+
+    Example:
+        >>> pyr = laplacian_pyramid(torch.rand(1, 1, 16, 16), levels=3)
+        >>> laplacian_collapse(pyr).shape
+        torch.Size([1, 1, 16, 16])
+    """
+    if not isinstance(pyramid, (list, tuple)) or not pyramid:
+        raise ShapeError(f"pyramid: expected a non-empty list of (B, C, h, w) tensors, got {type(pyramid).__name__}")
+    for i, lvl in enumerate(pyramid):
+        _check_image4(lvl, f"pyramid[{i}]")
+    dt = pyramid[0].dtype
+    wk = _work(dt)
+    cur = pyramid[-1].to(wk)
+    for i in range(len(pyramid) - 2, -1, -1):
+        fine = pyramid[i]
+        if fine.shape[:-2] != cur.shape[:-2] or (fine.shape[-2] + 1) // 2 != cur.shape[-2] or (
+            fine.shape[-1] + 1
+        ) // 2 != cur.shape[-1]:
+            raise ShapeError(
+                f"pyramid[{i + 1}]: expected shape {(*fine.shape[:-2], (fine.shape[-2] + 1) // 2, (fine.shape[-1] + 1) // 2)} "
+                f"to follow pyramid[{i}] of shape {tuple(fine.shape)}, got {tuple(cur.shape)}"
+            )
+        cur = torch.add(fine.to(wk), _up(cur, tuple(fine.shape[-2:])), alpha=1.0 / 64.0)
+    return cur.to(dt)
+
+
+def laplacian_blend(
+    images: torch.Tensor, weights: torch.Tensor, *, levels: int | None = None
+) -> torch.Tensor:
+    """Multiresolution blend: ``sum_n L_l(image_n) * G_l(weight_n)`` at every level ``l``, then collapse.
+
+    ``(B, N, C, H, W), (B, N, 1 or C, H, W) -> (B, C, H, W)``. Weights are used as given (normalise them over N
+    first, e.g. :func:`~torchhdr.fusion.mertens_weights`); with weights summing to one everywhere and all frames
+    equal, the result is that frame. Memory: one blended pyramid (4/3 of an image) plus one frame's Gaussian levels;
+    the frames are decomposed one after the other, never all at once (levels of at most 64 x 64 pixels: all frames
+    together). Without autograd the work runs on chunks of rows in reused buffers (the expanded level is never
+    written whole: each chunk of ``pyr_up(G_{l+1})`` is subtracted and accumulated while in cache); with autograd
+    it runs on whole levels. Computed in float32 (float64 stays float64), returned in the dtype of ``images``.
+
+    Args:
+        images: stack ``(B, N, C, H, W)`` (any finite values).
+        weights: ``(B, N, 1, H, W)`` (shared by the channels) or ``(B, N, C, H, W)``, finite.
+        levels: number of pyramid levels (>= 1); ``None`` = :func:`default_levels` (``floor(log2(min(H, W))) + 1``,
+            OpenCV's depth). ``levels=1`` is a plain per-pixel weighted sum.
+
+    Returns:
+        blended image ``(B, C, H, W)``, dtype and device of ``images``.
+
+    Raises:
+        DTypeError / ShapeError / ValueRangeError: bad shapes, dtypes or non-finite values.
+        DeviceError: ``weights`` on another device.
+        ConfigError: bad ``levels``.
+
+    References:
+        P. J. Burt and E. H. Adelson, "A multiresolution spline with application to image mosaics", ACM TOG 2(4),
+        1983; T. Mertens, J. Kautz, F. Van Reeth, "Exposure fusion", Pacific Graphics 2007 (section 3.2).
+
+    Example:
+        >>> x = torch.rand(1, 1, 3, 20, 30).expand(1, 4, 3, 20, 30)
+        >>> w = torch.full((1, 4, 1, 20, 30), 0.25)
+        >>> torch.allclose(laplacian_blend(x, w), x[:, 0], atol=1e-6)
+        True
+    """
+    check_stack(images, ldr=False)
+    check_float(weights, "weights")
+    check_ndim(weights, 5, "weights", "(B, N, 1 or C, H, W)")
+    b, n, c, h, w = images.shape
+    if weights.shape[:2] != (b, n) or weights.shape[2] not in (1, c) or weights.shape[3:] != (h, w):
+        raise ShapeError(
+            f"weights: expected (B, N, 1 or C, H, W) = ({b}, {n}, 1 or {c}, {h}, {w}) to match images, "
+            f"got {tuple(weights.shape)}"
+        )
+    check_same_device("images", images, "weights", weights)
+    check_values(weights, "weights")
+    if h < 1 or w < 1:
+        raise ShapeError(f"images: expected H, W >= 1, got shape {tuple(images.shape)}")
+    nl = _resolve_levels(levels, h, w)
+    return _blend(images, weights, nl)
+
+
+def _lap_into(g: torch.Tensor, p: torch.Tensor, acc: torch.Tensor, first: bool):
+    """Consumer of :func:`_up_apply`: ``acc (=|+=) (g - u / 64) * p`` on the chunk's rows."""
+
+    def consume(r0: int, r1: int, u: torch.Tensor) -> None:
+        lap = torch.add(g[..., r0:r1, :], u, alpha=-1.0 / 64.0, out=u)
+        if first:
+            torch.mul(lap, p[..., r0:r1, :], out=acc[..., r0:r1, :])
+        else:
+            acc[..., r0:r1, :].addcmul_(lap, p[..., r0:r1, :])
+
+    return consume
+
+
+def _add_into(acc: torch.Tensor):
+    """Consumer of :func:`_up_apply`: ``acc += u / 64`` on the chunk's rows (the collapse)."""
+
+    def consume(r0: int, r1: int, u: torch.Tensor) -> None:
+        acc[..., r0:r1, :].add_(u, alpha=1.0 / 64.0)
+
+    return consume
+
+
+#: levels at most this many pixels are processed for all frames at once (saves per-op overhead on tiny tensors)
+_BATCH_PIXELS = 64 * 64
+
+
+def _blend(images: torch.Tensor, weights: torch.Tensor, nl: int) -> torch.Tensor:
+    """laplacian_blend without checks: one blended pyramid, frames accumulated one by one (fine levels), then all
+    frames at once for the coarse levels (small tensors)."""
+    b, n, c, h, w = images.shape
+    dt, wk = images.dtype, _work(images.dtype)
+    if b == 0:
+        return images.new_zeros(0, c, h, w)
+    grad = torch.is_grad_enabled() and (images.requires_grad or weights.requires_grad)
+    ws = None if grad else _Workspace(images.device, wk)
+    sizes = [(h, w)]
+    for _ in range(nl - 1):
+        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
+    split = next((i for i, (hh, ww) in enumerate(sizes) if hh * ww <= _BATCH_PIXELS), nl - 1)
+    acc: list[torch.Tensor] = []
+    rest_g, rest_p = [], []
+    for k in range(n):
+        g = images[:, k].to(wk)
+        p = weights[:, k].to(wk)
+        for lvl in range(split):
+            g_next = _down(g, ws, f"g{lvl % 2}")
+            p_next = _down(p, ws, f"p{lvl % 2}")
+            if ws is not None:
+                if k == 0:
+                    acc.append(g.new_empty(g.shape))
+                _up_apply(g_next, sizes[lvl], ws, _lap_into(g, p, acc[lvl], k == 0))
+            else:
+                lap = g - _up(g_next, sizes[lvl]) * (1.0 / 64.0)
+                if k == 0:
+                    acc.append(lap * p)
+                else:
+                    acc[lvl].addcmul_(lap, p)  # in place on our own buffer (autograd-safe)
+            g, p = g_next, p_next
+        rest_g.append(g.clone() if ws is not None else g)  # workspace buffers are reused by the next frame
+        rest_p.append(p.clone() if ws is not None else p)
+    # coarse levels: all frames at once, (B, N, ...) -> (B * N, ...)
+    g = torch.stack(rest_g, dim=1).flatten(0, 1)
+    p = torch.stack(rest_p, dim=1).flatten(0, 1)
+    del rest_g, rest_p
+    for lvl in range(split, nl):
+        if lvl < nl - 1:
+            g_next, p_next = _down(g), _down(p)
+            lap = g - _up(g_next, sizes[lvl]) * (1.0 / 64.0)
+        else:
+            g_next = p_next = None
+            lap = g
+        term = (lap.unflatten(0, (b, n)) * p.unflatten(0, (b, n))).sum(dim=1)
+        acc.append(term)
+        g, p = g_next, p_next
+    out = acc[-1]
+    for lvl in range(nl - 2, -1, -1):
+        if ws is not None:
+            _up_apply(out, sizes[lvl], ws, _add_into(acc[lvl]))
+            out = acc[lvl]
+        else:
+            out = acc[lvl].add_(_up(out, sizes[lvl]), alpha=1.0 / 64.0)
+        acc[lvl + 1] = None  # type: ignore[call-overload]  # free the coarser level
+    return out.to(dt)

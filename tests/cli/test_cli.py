@@ -212,3 +212,23 @@ def test_calibrate_estimates_exposures_without_exif(tmp_path, capsys):
     fam = min(float(inverse_crf_rmse(g.t().double().clamp_min(0) ** gm, s.inverse_response[0].double()))
               for gm in torch.linspace(0.3, 3.0, 271).tolist())
     assert fam < 0.02, fam
+
+
+def test_run_save_weights_writes_one_map_per_frame(tmp_path):
+    """--save weights inserts merge.weights with the merge's arguments: N maps that sum to 1 (8-bit rounding)."""
+    _small_stack(tmp_path / "s")
+    out = tmp_path / "out"
+    rc = main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(out), "--quiet", "--save", "weights",
+               "--set", "steps.1.args.weight_mode=luminance"])
+    assert rc == 0
+    maps = [read_image(out / f"s_weights_{n}.png") for n in range(3)]
+    assert all(m.shape == (1, 24, 32) for m in maps)
+    total = torch.stack(maps).sum(0)
+    covered = total > 0
+    assert float(covered.float().mean()) > 0.9
+    assert float((total[covered] - 1).abs().max()) <= 1.5 / 255 + 1e-6
+    cfg = yaml.safe_load((out / "resolved_config.yaml").read_text())
+    assert cfg["steps"][1]["op"] == "merge.weights" and cfg["steps"][1]["args"]["estimator"] == "log"
+    assert cfg["steps"][1]["args"]["weight_mode"] == "luminance" and "weights" in cfg["outputs"]
+    assert main(["run", "fuse_mertens", str(tmp_path / "s"), "--out", str(tmp_path / "o2"), "--quiet",
+                 "--save", "weights"]) == 2  # no merge to take weights from: a user error

@@ -123,14 +123,16 @@ def test_module_equals_function_and_config(device):
     mask = torch.ones(2, 3, 1, 5, 7, dtype=torch.bool, device=device)
     mask[:, 0, :, 0] = False
     op = MergeDebevec(weights="opencv", weight_mode="mean")
-    assert op.op_name == "merge.debevec" and op.get_config() == {"weights": "opencv", "weight_mode": "mean"}
+    assert op.op_name == "merge.debevec" and op.get_config() == {"weights": "opencv", "weight_mode": "mean",
+                                                                 "clip_mode": "channel", "noise": None,
+                                                                 "iterations": 3}
     assert "weights='opencv'" in op.extra_repr()
     for m in (None, mask):
         out_m = op(images, exposure, lut, m)
         out_f = merge_debevec(images, exposure, lut, m, weights="opencv", weight_mode="mean")
         torch.testing.assert_close(out_m[0], out_f[0], rtol=0, atol=0)
         assert torch.equal(out_m[1], out_f[1])
-    with pytest.raises(ConfigError, match="weights: expected one of 'hat', 'opencv', got 'box'"):
+    with pytest.raises(ConfigError, match="weights: expected one of 'hat', 'opencv', .*got 'box'"):
         MergeDebevec(weights="box")
     with pytest.raises(ConfigError, match="weight_mode: expected one of"):
         MergeDebevec(weight_mode=3)

@@ -7,8 +7,20 @@ import torch
 
 from torchhdr.calibration.response import apply_response
 from torchhdr.core.checks import value_checks
-from torchhdr.core.errors import ConfigError, DTypeError, ExposureError, ShapeError, ValueRangeError
-from torchhdr.merge import _engine, merge_debevec, merge_linear, weights_hat, weights_opencv
+from torchhdr.core.errors import (
+    ConfigError,
+    DTypeError,
+    ExposureError,
+    ShapeError,
+    ValueRangeError,
+)
+from torchhdr.merge import (
+    _engine,
+    merge_debevec,
+    merge_linear,
+    weights_hat,
+    weights_opencv,
+)
 
 from ._synth import gamma_lut, log_uniform, make_stack
 

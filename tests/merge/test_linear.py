@@ -70,7 +70,8 @@ def test_gradcheck_images_and_response():
 def test_module_equals_function_and_config(device):
     images, exposure, lut = random_stack(device=device)
     op = MergeLinear()
-    assert op.op_name == "merge.linear" and op.get_config() == {"weights": "hat", "weight_mode": "channel"}
+    assert op.op_name == "merge.linear" and op.get_config() == {"weights": "hat", "weight_mode": "channel",
+                                                                "clip_mode": "channel", "noise": None, "iterations": 3}
     out_m = op(images, exposure, lut)
     out_f = merge_linear(images, exposure, lut)
     torch.testing.assert_close(out_m[0], out_f[0], rtol=0, atol=0)

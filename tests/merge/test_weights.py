@@ -3,7 +3,13 @@ import pytest
 import torch
 
 from torchhdr.core.errors import ConfigError, DTypeError
-from torchhdr.merge.weights import MERGE_WEIGHTS, merge_weights, weight_floor, weights_hat, weights_opencv
+from torchhdr.merge.weights import (
+    MERGE_WEIGHTS,
+    merge_weights,
+    weight_floor,
+    weights_hat,
+    weights_opencv,
+)
 
 
 def test_hat_shape_and_ends(dtype, device):
@@ -59,6 +65,6 @@ def test_dispatch_and_floor():
     torch.testing.assert_close(merge_weights(z, weights="opencv"), weights_opencv(z))
     assert weight_floor("hat") == 0.0
     assert weight_floor("opencv", torch.float64) == pytest.approx(1e-6 / 255)
-    assert set(MERGE_WEIGHTS) == {"hat", "opencv"}
-    with pytest.raises(ConfigError, match="weights: expected one of 'hat', 'opencv', got 'tent'"):
+    assert MERGE_WEIGHTS[:2] == ("hat", "opencv") and len(MERGE_WEIGHTS) == 12
+    with pytest.raises(ConfigError, match="weights: expected one of 'hat', 'opencv', .*got 'tent'"):
         merge_weights(z, weights="tent")

@@ -166,6 +166,11 @@ def run_stacks(
                 p = out_dir / f"{name}.png"
                 write_image(p, out["ldr"][b].float().cpu().clamp(0, 1), bits=bits)
                 written.append(p.name)
+            if "weights" in pipeline.outputs:  # --save weights: one 8-bit map per frame
+                for n, wmap in enumerate(out["weights"][b].float().cpu()):
+                    p = out_dir / f"{name}_weights_{n}.png"
+                    write_image(p, wmap.clamp(0, 1), bits=8)
+                    written.append(p.name)
             st.update(status="ok", outputs=written, seconds=round(elapsed / len(batch), 4), steps=timings,
                       batch_size=len(batch))
 
@@ -210,12 +215,46 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+#: merge ops whose weights ``--save weights`` can expose, and the estimator of each
+_WEIGHTED_MERGES = {"merge.debevec": "log", "merge.linear": "linear", "merge.robertson": "robertson"}
+
+
+def with_weight_maps(pipe):
+    """The pipeline with ``weights`` among its outputs (``--save weights``).
+
+    When no step writes ``weights``, a ``merge.weights`` step with the arguments (and input renames) of the last
+    merge.debevec / merge.linear / merge.robertson step is inserted just before it, so the maps are the normalised
+    per-frame weights that merge uses.
+    """
+    from ..pipeline import Pipeline, get_op
+
+    cfg = pipe.to_config()
+    if not any("weights" in s.writes() for s in pipe.steps):
+        idx = [i for i, s in enumerate(cfg["steps"]) if s["op"] in _WEIGHTED_MERGES]
+        if not idx:
+            raise ConfigError("--save weights: the pipeline writes no 'weights' and has no merge.debevec / "
+                              "merge.linear / merge.robertson step to take them from; add a merge.weights step")
+        merge_step = cfg["steps"][idx[-1]]
+        accepted = get_op("merge.weights").arguments()
+        args = {k: v for k, v in merge_step.get("args", {}).items() if k in accepted}
+        args["estimator"] = _WEIGHTED_MERGES[merge_step["op"]]
+        step = {"op": "merge.weights", "args": args}
+        if "in" in merge_step:
+            step["in"] = dict(merge_step["in"])
+        cfg["steps"].insert(idx[-1], step)
+    if "weights" not in cfg["outputs"]:
+        cfg["outputs"].append("weights")
+    return Pipeline.from_config(cfg)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from ..io import find_stacks
     from ..pipeline import Pipeline
 
     device = _device(args.device)
     pipe = Pipeline.from_config(args.config, args.set or [])
+    if "weights" in (args.save or []):
+        pipe = with_weight_maps(pipe)
     out_dir = pathlib.Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[pathlib.Path] = []
@@ -439,6 +478,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--half", action="store_true", help="write half-float EXR (default float32)")
     r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth of the PNG display image")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    r.add_argument("--save", action="append", choices=("weights",), metavar="WHAT",
+                   help="also write 'weights': <stack>_weights_<n>.png, the merge's normalised weights of frame n "
+                        "as 8-bit grey (RGB for per-channel weights) maps")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("calibrate", help="recover the camera response of a stack")

@@ -1,19 +1,66 @@
-"""Radiance merges (Debevec log domain, linear domain) and their weighting functions."""
+"""Radiance merges (Debevec log domain, linear domain, Robertson ML) and their weighting functions."""
 
-from ._engine import MERGE_WEIGHT_MODES
+from ._engine import CLIP_MODES, MERGE_ESTIMATORS, MERGE_WEIGHT_MODES
 from .debevec import MergeDebevec, merge_debevec
 from .linear import MergeLinear, merge_linear
-from .weights import MERGE_WEIGHTS, merge_weights, weight_floor, weights_hat, weights_opencv
+from .robertson import MergeRobertson, merge_robertson
+from .weights import (
+    EXPOSURE_SCALED_WEIGHTS,
+    MERGE_WEIGHTS,
+    NOISE_WEIGHTS,
+    FrameWeights,
+    check_noise,
+    frame_weights,
+    merge_weights,
+    noise_variance,
+    response_at,
+    unclipped,
+    weight_floor,
+    weights_broad_hat,
+    weights_gaussian,
+    weights_granados,
+    weights_hat,
+    weights_kirk_andersen,
+    weights_madden,
+    weights_mann_picard,
+    weights_mitsunaga_nayar,
+    weights_opencv,
+    weights_robertson,
+    weights_tocci,
+    weights_tsin,
+)
 
 __all__ = [
+    "CLIP_MODES",
+    "EXPOSURE_SCALED_WEIGHTS",
+    "MERGE_ESTIMATORS",
     "MERGE_WEIGHTS",
     "MERGE_WEIGHT_MODES",
+    "NOISE_WEIGHTS",
+    "FrameWeights",
     "MergeDebevec",
     "MergeLinear",
+    "MergeRobertson",
+    "check_noise",
+    "frame_weights",
     "merge_debevec",
     "merge_linear",
+    "merge_robertson",
     "merge_weights",
+    "noise_variance",
+    "response_at",
+    "unclipped",
     "weight_floor",
+    "weights_broad_hat",
+    "weights_gaussian",
+    "weights_granados",
     "weights_hat",
+    "weights_kirk_andersen",
+    "weights_madden",
+    "weights_mann_picard",
+    "weights_mitsunaga_nayar",
     "weights_opencv",
+    "weights_robertson",
+    "weights_tocci",
+    "weights_tsin",
 ]

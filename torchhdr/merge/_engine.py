@@ -1,4 +1,5 @@
-"""Shared engine of the per-pixel weighted-average merges (:mod:`.debevec` log domain, :mod:`.linear`).
+"""Shared engine of the per-pixel weighted-average merges (:mod:`.debevec` log domain, :mod:`.linear`,
+:mod:`.robertson`).
 
 Both merges estimate, per pixel and channel, ``E = sum_n w_n f(g(Z_n) / t_n) / sum_n w_n`` with ``f = log`` (then
 ``exp`` of the mean) or ``f = identity``. The work is organised for few passes over memory:
@@ -19,6 +20,13 @@ that frame's value is ``>= 0.5`` (the saturated side: the shortest exposure give
 the longest exposure otherwise (the black side: the longest exposure gives the tightest upper bound). The test is
 made as ``g(Z_short) >= g(0.5)``, which is the same for an increasing response and needs no extra pass. The fallback
 ignores masks (it is a last resort and the pixel is flagged). ``valid`` is False wherever any channel fell back.
+
+Two paths share these rules. The fast path above serves ``hat`` / ``opencv`` weights with ``weight_mode`` channel or
+mean and ``clip_mode="channel"`` (the OpenCV-compatible defaults, unchanged). :func:`general_merge` serves every
+weighting of :mod:`.weights`, the luminance-shared mode, ``clip_mode="any"``, noise parameters (Granados
+iterations, per-pixel gain), the Robertson estimator and the weight maps themselves; it evaluates ``g(Z)`` and
+``g'(Z)`` of all frames of a block of rows at once (so winner-take-all weights see every frame) and gives the same
+results as the fast path where both apply (tested).
 """
 
 from __future__ import annotations
@@ -38,13 +46,40 @@ from ..core.checks import (
     check_stack,
     value_checks_enabled,
 )
+from ..core.errors import ConfigError
 from ..core.numerics import accum_dtype
-from .weights import _OPENCV_EPS, MERGE_WEIGHTS
+from .weights import (
+    _CROSS_FRAME,
+    _OPENCV_EPS,
+    EXPOSURE_SCALED_WEIGHTS,
+    MERGE_WEIGHTS,
+    _base_weights,
+    check_noise,
+    response_at,
+)
 
-__all__ = ["MERGE_WEIGHT_MODES", "check_merge_inputs", "weighted_merge"]
+__all__ = [
+    "CLIP_MODES",
+    "MERGE_ESTIMATORS",
+    "MERGE_WEIGHT_MODES",
+    "check_merge_args",
+    "check_merge_inputs",
+    "general_merge",
+    "merge",
+    "weighted_merge",
+]
 
-#: how per-channel weights are combined: ``"channel"`` (each channel its own) or ``"mean"`` (OpenCV: shared mean)
-MERGE_WEIGHT_MODES = ("channel", "mean")
+#: how per-channel weights are combined: ``"channel"`` (each channel its own), ``"mean"`` (OpenCV: the channel mean
+#: of the weights, shared) or ``"luminance"`` (the weighting evaluated once on the Rec. 709 luminance of Z, g(Z) and
+#: g'(Z) -- the channel mean for C != 3 -- and shared by all channels; seed 003 section 2: avoids colour casts)
+MERGE_WEIGHT_MODES = ("channel", "mean", "luminance")
+#: clipped channels: ``"channel"`` (each channel drops only its own clipped values) or ``"any"`` (a frame with any
+#: clipped channel at a pixel is dropped for every channel there, as long as another frame is unclipped in all)
+CLIP_MODES = ("channel", "any")
+#: estimators of :func:`general_merge`: Debevec's log domain, the linear average (eq. 3.14), Robertson's ML merge
+MERGE_ESTIMATORS = ("log", "linear", "robertson")
+#: luminance coefficients of the "luminance" mode (Rec. 709, RGB order)
+_REC709 = (0.2126, 0.7152, 0.0722)
 
 #: values per block and CPU thread (keeps the ~15 live temporaries of a block in cache; measured best of 2^16..2^22
 #: on a 2-core Sapphire Rapids VM). Scaling with the thread count keeps the per-thread share constant and halves
@@ -52,6 +87,22 @@ MERGE_WEIGHT_MODES = ("channel", "mean")
 _CPU_BLOCK = 1 << 17
 #: values per block on accelerators (one block per image in practice: launch overhead dominates there)
 _GPU_BLOCK = 1 << 28
+
+
+def check_merge_args(weights: str, weight_mode: str, clip_mode: str = "channel", noise=None,
+                     iterations: int = 3) -> dict | None:
+    """Validate the keyword arguments shared by the merges (also used by the modules' ``__init__``); returns the
+    completed noise dict (or None)."""
+    check_choice(weights, "weights", MERGE_WEIGHTS)
+    check_choice(weight_mode, "weight_mode", MERGE_WEIGHT_MODES)
+    check_choice(clip_mode, "clip_mode", CLIP_MODES)
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise ConfigError(f"iterations: expected an int >= 0, got {iterations!r}")
+    noise = check_noise(noise)
+    if weights == "granados" and noise is None:
+        raise ConfigError("weights='granados' needs noise parameters: noise={gain: K, read: sigma_R[, dark: D, "
+                          "dark_frame: bool]} in the units of the inverse response (see torchhdr.merge.weights)")
+    return noise
 
 
 def check_merge_inputs(
@@ -216,3 +267,200 @@ def weighted_merge(
             radiance[:, :, r0:r1] = est.clamp_max(out_max) if out_max < finfo.max else est
         valid[:, :, r0:r1] = informative.amin(dim=1, keepdim=True) > 0.5
     return radiance, valid
+
+
+def _fast_path_ok(weights: str, weight_mode: str, clip_mode: str, noise: dict | None, estimator: str) -> bool:
+    return (weights in ("hat", "opencv") and weight_mode in ("channel", "mean") and clip_mode == "channel"
+            and noise is None and estimator in ("log", "linear"))
+
+
+def merge(
+    images: torch.Tensor,
+    exposure: torch.Tensor,
+    response: torch.Tensor,
+    mask: torch.Tensor | None,
+    *,
+    weights: str,
+    weight_mode: str,
+    clip_mode: str,
+    noise: dict | None,
+    iterations: int,
+    estimator: str,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Validate and merge: the fast path where it applies, :func:`general_merge` otherwise."""
+    noise = check_merge_args(weights, weight_mode, clip_mode, noise, iterations)
+    lut, mask = check_merge_inputs(images, exposure, response, mask, weights, weight_mode)
+    if _fast_path_ok(weights, weight_mode, clip_mode, noise, estimator):
+        return weighted_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode, mask=mask,
+                              log_domain=estimator == "log")
+    rad, valid, _ = general_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode,
+                                  clip_mode=clip_mode, mask=mask, estimator=estimator, noise=noise,
+                                  iterations=iterations)
+    return rad, valid
+
+
+def _pixel_gain(noise: dict | None, b: int, c: int, h: int, w: int, dev: torch.device, dt: torch.dtype):
+    a = None if noise is None else noise.get("pixel_gain")
+    if a is None:
+        return None
+    if a.shape[0] not in (1, b) or a.shape[1] not in (1, c) or tuple(a.shape[2:]) != (h, w):
+        from ..core.errors import ShapeError
+
+        raise ShapeError(f"noise.pixel_gain: expected (B, C, H, W) = ({b}, {c}, {h}, {w}) with B and C possibly 1, "
+                         f"got {tuple(a.shape)}")
+    if a.device != dev:
+        from ..core.errors import DeviceError
+
+        raise DeviceError(f"noise.pixel_gain: expected device {dev}, got {a.device}")
+    return a.to(dt)
+
+
+def general_merge(
+    images: torch.Tensor,
+    exposure: torch.Tensor,
+    lut: torch.Tensor,
+    *,
+    weights: str,
+    weight_mode: str,
+    clip_mode: str,
+    mask: torch.Tensor | None,
+    estimator: str,
+    noise: dict | None,
+    iterations: int = 3,
+    return_weights: bool = False,
+    block: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Every weighting, mode and estimator on validated inputs. Returns ``(radiance, valid, weights or None)``.
+
+    Per block of rows, with ``z, g(z), g'(z)`` of all frames ``(B, N, C, h, w)``:
+
+    1. *usable* values: unclipped (``0 < Z < 1``; 8-bit levels 1..254 for ``"opencv"``) and inside the mask; with
+       ``clip_mode="any"`` a frame with any unusable channel is unusable in all channels at pixels where some frame
+       is usable in every channel;
+    2. weights of the named function, per channel or on the shared (mean / luminance) quantities; winner-take-all
+       picks among usable frames (in shared modes among frames usable in every channel, if any);
+    3. ``W = w * usable`` (``clip_mode="any"``) or ``w * mask`` (``"channel"``: the weighting's own zero at clipped
+       values, as in the fast path; shared weights then average a clipped channel's values, as OpenCV does);
+       the Robertson estimator multiplies by ``t^2`` unless the weighting already contains it
+       (:data:`~torchhdr.merge.weights.EXPOSURE_SCALED_WEIGHTS`);
+    4. ``E = sum W E_n / sum W`` (linear / Robertson) or ``exp(sum W ln E_n / sum W)`` (log) with
+       ``E_n = g(Z_n) / (a t_n)``; Granados weights are re-evaluated ``iterations`` times at the expected signal
+       ``a t_n E`` of the current estimate (the first pass uses the observed ``g(Z_n)``);
+    5. channels without a usable, positively weighted frame fall back as in the fast path; ``valid`` is False there.
+
+    ``weights`` returned (when asked): ``W / sum_n W`` (0 where the sum is 0), ``(B, N, 1 or C, H, W)``.
+    """
+    b, n, c, h, w = images.shape
+    out_dtype = images.dtype
+    dt = accum_dtype(out_dtype)
+    dev = images.device
+    levels = lut.shape[-1]
+    radiance = torch.empty((b, c, h, w), dtype=out_dtype, device=dev)
+    valid = torch.empty((b, 1, h, w), dtype=torch.bool, device=dev)
+    shared = weight_mode != "channel"
+    per_channel_mask = mask is not None and mask.shape[2] == c and c > 1
+    cw = c if (not shared or clip_mode == "any" or per_channel_mask) else 1
+    wmap = torch.empty((b, n, cw, h, w), dtype=out_dtype, device=dev) if return_weights else None
+    if radiance.numel() == 0:
+        return radiance, valid, wmap
+
+    finfo = torch.finfo(dt)
+    tiny = finfo.tiny
+    out_max = torch.finfo(out_dtype).max
+    log_max = math.log(out_max) - 1e-3
+    floor = _OPENCV_EPS / 255.0 if weights == "opencv" else 0.0
+    lut_d = lut.to(dt)
+    t = exposure.to(dt)[:, :, None, None, None]  # (B, N, 1, 1, 1)
+    a_full = _pixel_gain(noise, b, c, h, w, dev, dt)
+    if weight_mode == "luminance":
+        lam = torch.tensor(_REC709, dtype=dt, device=dev) if c == 3 else torch.full((c,), 1.0 / c, dtype=dt,
+                                                                                      device=dev)
+        lam = lam.view(1, 1, c, 1, 1)
+    else:
+        lam = None
+    ar = torch.arange(b, device=dev)
+    short_idx, long_idx = exposure.argmin(dim=1), exposure.argmax(dim=1)
+    scale_t = estimator == "robertson" and weights not in EXPOSURE_SCALED_WEIGHTS
+    clamp_inputs = not value_checks_enabled()
+    if mask is not None:
+        mask = mask.expand(b, n, mask.shape[2], h, w)
+
+    if block is None:
+        block = _CPU_BLOCK * max(1, torch.get_num_threads()) if dev.type == "cpu" else (1 << 24)
+    rows = max(1, block // max(1, b * n * c * w))
+
+    def collapse(x: torch.Tensor) -> torch.Tensor:
+        if weight_mode == "luminance":
+            return (x * lam).sum(dim=2, keepdim=True)
+        return x.mean(dim=2, keepdim=True)
+
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        z = images[:, :, :, r0:r1].to(dt)
+        if clamp_inputs:
+            z = z.clamp(0.0, 1.0)
+        lin, slope = response_at(lut_d, z)
+        a = None if a_full is None else a_full[:, None, :, r0:r1]  # (B|1, 1, C|1, h, w)
+        at = t if a is None else a * t
+        est_n = lin / at  # per-frame estimates E_n, (B, N, C, h, w)
+
+        if weights == "opencv":
+            k = z.detach().mul(255.0).round()
+            ok = (k > 0) & (k < 255)
+        else:
+            ok = (z > 0) & (z < 1)
+        m = None if mask is None else mask[:, :, :, r0:r1]
+        if m is not None:
+            ok = ok & m
+        if clip_mode == "any":
+            frame_ok = ok.all(dim=2, keepdim=True)
+            usable = torch.where(frame_ok.any(dim=1, keepdim=True), frame_ok, ok)
+        else:
+            usable = ok
+        if shared:
+            all_ok = usable.all(dim=2, keepdim=True)
+            usable_w = torch.where(all_ok.any(dim=1, keepdim=True), all_ok, usable.any(dim=2, keepdim=True))
+            zq, linq, slq = collapse(z), collapse(lin), collapse(slope)
+            aq = None if a is None else (collapse(a.expand(-1, -1, c, -1, -1)) if a.shape[2] == c else a)
+        else:
+            usable_w, zq, linq, slq, aq = usable, z, lin, slope, a
+
+        # weights, then the estimate; Granados re-weighs at the expected signal a t E of the current estimate
+        est = None
+        for _ in range(1 + (iterations if weights == "granados" else 0)):
+            signal = None if est is None else (at * est).expand_as(lin)
+            if weight_mode == "mean":  # OpenCV's rule: the channel mean of the per-channel weights
+                wq = _base_weights(weights, z, lin, slope, t, noise=noise, levels=levels,
+                                   usable=usable_w if weights in _CROSS_FRAME else None, signal=signal,
+                                   pixel_gain=a).mean(dim=2, keepdim=True)
+            else:
+                sig = signal if (signal is None or not shared) else collapse(signal)
+                wq = _base_weights(weights, zq, linq, slq, t, noise=noise, levels=levels, usable=usable_w,
+                                   signal=sig, pixel_gain=aq)
+            if clip_mode == "any":
+                wq = wq * usable.to(dt)
+            elif m is not None:
+                wq = wq * m.to(dt)
+            if scale_t:
+                wq = wq * (t * t)
+            wsum = wq.sum(dim=1, keepdim=True).clamp_min(tiny)
+            if estimator == "log":
+                e = (wq * torch.log(est_n.clamp_min(tiny))).sum(dim=1, keepdim=True) / wsum
+                est = torch.exp(e.clamp_max(log_max))
+            else:
+                est = (wq * est_n).sum(dim=1, keepdim=True) / wsum
+        est = est[:, 0]  # (B, C, h, w)
+
+        # informative channels and the fallback of the fast path
+        informative = (usable & (wq.detach() > floor)).any(dim=1)  # (B, C, h, w)
+        z_s = z[ar, short_idx]
+        e_s, e_l = est_n[ar, short_idx], est_n[ar, long_idx]
+        fallback = torch.where(z_s.detach() >= 0.5, e_s, e_l)
+        out = torch.where(informative, est, fallback)
+        radiance[:, :, r0:r1] = out.clamp_max(out_max) if out_max < finfo.max else out
+        valid[:, :, r0:r1] = informative.all(dim=1, keepdim=True)
+        if wmap is not None:
+            wsum = wq.sum(dim=1, keepdim=True)
+            wn = torch.where(wsum > 0, wq / wsum.clamp_min(tiny), torch.zeros_like(wq))
+            wmap[:, :, :, r0:r1] = wn.expand(b, n, cw, r1 - r0, w)
+    return radiance, valid, wmap

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from ..core.checks import check_choice
 from ..core.registry import HDROp, register_op
-from ._engine import MERGE_WEIGHT_MODES, check_merge_inputs, weighted_merge
-from .weights import MERGE_WEIGHTS
+from ._engine import check_merge_args, merge
 
 __all__ = ["MergeDebevec", "merge_debevec"]
 
@@ -20,6 +18,9 @@ def merge_debevec(
     *,
     weights: str = "hat",
     weight_mode: str = "channel",
+    clip_mode: str = "channel",
+    noise: dict | None = None,
+    iterations: int = 3,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Merge an exposure stack into radiance with Debevec & Malik's log-domain weighted average.
 
@@ -36,7 +37,9 @@ def merge_debevec(
     the shortest exposure if that frame's value is ``>= 0.5`` (saturated side) and of the longest exposure
     otherwise (black side), and ``valid`` is False there. With ``weight_mode="mean"`` the weights are shared across
     channels (as OpenCV does) but this test is still made per channel, so a channel clipped in every frame falls
-    back even when the other channels are well exposed. Outputs are finite and >= 0.
+    back even when the other channels are well exposed. Shared weights with ``clip_mode="channel"`` average a
+    channel's clipped values into its estimate (OpenCV's hue shift where one channel clips); ``clip_mode="any"``
+    drops such frames for the whole pixel. Outputs are finite and >= 0.
 
     Args:
         images: LDR stack ``(B, N, C, H, W)`` in [0, 1] (float16/bfloat16 inputs are accumulated in float32).
@@ -46,10 +49,21 @@ def merge_debevec(
         mask: optional bool ``(B, N, 1, H, W)`` (or ``(B, N, C, H, W)``, anything broadcastable; a 4-D
             ``(B, 1, H, W)`` mask applies to every frame) valid-pixel masks; False gives the frame weight 0 there.
             A tensor, so positional-or-keyword (not a module argument).
-        weights: ``"hat"`` (Debevec & Malik, eq. 3.15, :func:`~torchhdr.merge.weights.weights_hat`) or ``"opencv"``
-            (:func:`~torchhdr.merge.weights.weights_opencv`).
-        weight_mode: ``"channel"`` (each channel weighted by its own value) or ``"mean"`` (the channel mean of the
-            weights, shared by all channels, as OpenCV's ``MergeDebevec``).
+        weights: a weighting of :data:`~torchhdr.merge.weights.MERGE_WEIGHTS`: ``"hat"`` (Debevec & Malik,
+            eq. 3.15), ``"opencv"`` (:func:`~torchhdr.merge.weights.weights_opencv`), ``"gaussian"``,
+            ``"broad_hat"``, ``"mann_picard"``, ``"mitsunaga_nayar"``, ``"robertson"``, ``"tsin"``,
+            ``"kirk_andersen"``, ``"granados"`` (needs ``noise``), ``"madden"``, ``"tocci"`` (definitions in
+            :mod:`torchhdr.merge.weights`).
+        weight_mode: ``"channel"`` (each channel weighted by its own value), ``"mean"`` (the channel mean of the
+            weights, shared by all channels, as OpenCV's ``MergeDebevec``) or ``"luminance"`` (the weighting
+            evaluated on the luminance of the frame, shared: no colour casts).
+        clip_mode: ``"channel"`` (each channel drops its own clipped values) or ``"any"`` (a frame with any clipped
+            channel at a pixel is dropped for all its channels there, when another frame is unclipped in all
+            channels: no hue shift where one channel clips).
+        noise: sensor noise parameters ``{gain, read[, dark, dark_frame, pixel_gain]}`` in the units of the
+            response (see :mod:`torchhdr.merge.weights`), used by ``tsin``, ``kirk_andersen``, ``granados``; a
+            ``pixel_gain`` (flat field) divides the result.
+        iterations: re-evaluations of the Granados weights at the current estimate (ignored by other weightings).
 
     Returns:
         ``(radiance, valid)``: radiance ``(B, C, H, W)`` (dtype of ``images``, relative units of ``g / t``) and
@@ -60,7 +74,8 @@ def merge_debevec(
         ShapeError: ``images`` not 5-D, ``response`` not ``(B, C, L)``-compatible, ``mask`` not broadcastable.
         ExposureError: ``exposure`` missing, not ``(B, N)``, non-finite or not > 0.
         ValueRangeError: NaN/Inf or out-of-[0, 1] ``images``, non-finite or negative ``response``.
-        ConfigError: unknown ``weights`` / ``weight_mode``.
+        ConfigError: unknown ``weights`` / ``weight_mode`` / ``clip_mode``, bad ``noise`` (or none for
+            ``granados``), ``iterations`` not an int >= 0.
         DeviceError: inputs on different devices.
 
     References:
@@ -75,8 +90,8 @@ def merge_debevec(
         >>> rad[0, :, 0, 0], bool(valid.all())
         (tensor([0.2000, 0.2000, 0.2000]), True)
     """
-    lut, mask = check_merge_inputs(images, exposure, response, mask, weights, weight_mode)
-    return weighted_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode, mask=mask, log_domain=True)
+    return merge(images, exposure, response, mask, weights=weights, weight_mode=weight_mode, clip_mode=clip_mode,
+                 noise=noise, iterations=iterations, estimator="log")
 
 
 @register_op(
@@ -98,18 +113,23 @@ class MergeDebevec(HDROp):
     Example:
         >>> op = MergeDebevec(weights="opencv", weight_mode="mean")
         >>> op.get_config()
-        {'weights': 'opencv', 'weight_mode': 'mean'}
+        {'weights': 'opencv', 'weight_mode': 'mean', 'clip_mode': 'channel', 'noise': None, 'iterations': 3}
     """
 
-    def __init__(self, *, weights: str = "hat", weight_mode: str = "channel") -> None:
+    def __init__(self, *, weights: str = "hat", weight_mode: str = "channel", clip_mode: str = "channel",
+                 noise: dict | None = None, iterations: int = 3) -> None:
         super().__init__()
-        check_choice(weights, "weights", MERGE_WEIGHTS)
-        check_choice(weight_mode, "weight_mode", MERGE_WEIGHT_MODES)
+        check_merge_args(weights, weight_mode, clip_mode, noise, iterations)
         self.weights = weights
         self.weight_mode = weight_mode
-        self._store_config(weights=weights, weight_mode=weight_mode)
+        self.clip_mode = clip_mode
+        self.noise = noise
+        self.iterations = iterations
+        self._store_config(weights=weights, weight_mode=weight_mode, clip_mode=clip_mode, noise=noise,
+                           iterations=iterations)
 
     def forward(
         self, images: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, mask: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        return merge_debevec(images, exposure, response, mask, weights=self.weights, weight_mode=self.weight_mode)
+        return merge_debevec(images, exposure, response, mask, weights=self.weights, weight_mode=self.weight_mode,
+                             clip_mode=self.clip_mode, noise=self.noise, iterations=self.iterations)

@@ -1,5 +1,5 @@
 """Global alignment of exposure stacks: median threshold bitmaps (Ward 2003), row/column histograms (Guthier et
-al.), and warps (integer shifts, homographies, dense flow) with valid-pixel masks."""
+al.), homographies from features on exposure-normalised frames (Tomaszewska & Mantiuk 2007), and warps (integer shifts, homographies, dense flow) with valid-pixel masks."""
 
 from .mtb import (
     MTB_METHODS,
@@ -9,6 +9,20 @@ from .mtb import (
     mtb_bitmaps,
     mtb_grey,
     mtb_shift,
+)
+from .homography import (
+    HOMOGRAPHY_DETECTORS,
+    HOMOGRAPHY_FALLBACKS,
+    HOMOGRAPHY_NORMALISATIONS,
+    HOMOGRAPHY_PAIRS,
+    AlignHomography,
+    align_homography,
+    corner_descriptors,
+    detect_corners,
+    estimate_homography,
+    homography_grey,
+    match_descriptors,
+    ransac_homography,
 )
 from .row_column import AlignRowColumn, align_row_column, row_column_histograms
 from .warp import (
@@ -24,6 +38,18 @@ from .warp import (
 )
 
 __all__ = [
+    "HOMOGRAPHY_DETECTORS",
+    "HOMOGRAPHY_FALLBACKS",
+    "HOMOGRAPHY_NORMALISATIONS",
+    "HOMOGRAPHY_PAIRS",
+    "AlignHomography",
+    "align_homography",
+    "corner_descriptors",
+    "detect_corners",
+    "estimate_homography",
+    "homography_grey",
+    "match_descriptors",
+    "ransac_homography",
     "MTB_METHODS",
     "MTB_PAIRS",
     "WARP_TRANSFORMS",

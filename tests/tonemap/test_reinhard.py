@@ -133,7 +133,7 @@ def test_module_equals_function_and_input_untouched(generator, device):
     before = x.clone()
     op = TonemapReinhard2002(key=0.36, gamma=2.2)
     assert op.op_name == "tonemap.reinhard2002"
-    assert op.get_config() == {"key": 0.36, "white": None, "gamma": 2.2, "delta": 1e-6}
+    assert op.get_config() == {"key": 0.36, "white": None, "gamma": 2.2, "delta": 1e-6, "temporal": None}
     torch.testing.assert_close(op(x), tonemap_reinhard2002(x, key=0.36, gamma=2.2), rtol=0, atol=0)
     assert torch.equal(x, before)
 

@@ -1,6 +1,36 @@
-"""Tone mapping: Reinhard et al. 2002 global operator and simple gamma display encoding."""
+"""Tone mapping: Reinhard et al. 2002 (global, local dodging-and-burning, temporal key), Drago et al. 2003, Kim & Hong
+2006, logarithmic mapping and simple gamma display encoding."""
 
+from .drago import TonemapDrago2003, drago2003_peak, tonemap_drago2003
 from .gamma import TonemapGamma, tonemap_gamma
-from .reinhard import TonemapReinhard2002, reinhard2002_statistics, tonemap_reinhard2002
+from .kim_hong import TonemapKimHong2006, kim_hong2006_exposure, tonemap_kim_hong2006
+from .log import TonemapLog, tonemap_log
+from .reinhard import (
+    TonemapReinhard2002,
+    TonemapReinhard2002Local,
+    reinhard2002_scale_space,
+    reinhard2002_statistics,
+    smooth_log_average,
+    tonemap_reinhard2002,
+    tonemap_reinhard2002_local,
+)
 
-__all__ = ["TonemapGamma", "TonemapReinhard2002", "reinhard2002_statistics", "tonemap_gamma", "tonemap_reinhard2002"]
+__all__ = [
+    "TonemapDrago2003",
+    "TonemapGamma",
+    "TonemapKimHong2006",
+    "TonemapLog",
+    "TonemapReinhard2002",
+    "TonemapReinhard2002Local",
+    "drago2003_peak",
+    "kim_hong2006_exposure",
+    "reinhard2002_scale_space",
+    "reinhard2002_statistics",
+    "smooth_log_average",
+    "tonemap_drago2003",
+    "tonemap_gamma",
+    "tonemap_kim_hong2006",
+    "tonemap_log",
+    "tonemap_reinhard2002",
+    "tonemap_reinhard2002_local",
+]

@@ -1,4 +1,5 @@
-"""Reinhard et al. 2002 global photographic tone reproduction operator."""
+"""Reinhard et al. 2002 photographic tone reproduction: the global operator, dodging-and-burning (local) and the
+temporal key smoothing for video (log-average over frames, seed 003 eq. 15)."""
 
 from __future__ import annotations
 
@@ -7,13 +8,22 @@ import math
 import torch
 
 from ..color.luminance import luminance
-from ..core.checks import check_image, check_positive
+from ..core.checks import check_image, check_int, check_positive
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
 from ._common import check_gamma, encode_display, row_blocks
 
-__all__ = ["TonemapReinhard2002", "reinhard2002_statistics", "tonemap_reinhard2002"]
+__all__ = [
+    "TonemapReinhard2002",
+    "TonemapReinhard2002Local",
+    "check_temporal",
+    "reinhard2002_scale_space",
+    "reinhard2002_statistics",
+    "smooth_log_average",
+    "tonemap_reinhard2002",
+    "tonemap_reinhard2002_local",
+]
 
 
 def _check_white(white: object) -> float | None:
@@ -22,6 +32,61 @@ def _check_white(white: object) -> float | None:
     if isinstance(white, bool) or not isinstance(white, (int, float)) or not (float(white) > 0):
         raise ConfigError(f"white: expected None, a number > 0 or inf, got {white!r}")
     return float(white)
+
+
+def check_temporal(temporal: object, name: str = "temporal") -> int | float | None:
+    """Validate a temporal smoothing argument: None, an int window >= 1, or a float memory in [0, 1)."""
+    if temporal is None:
+        return None
+    if isinstance(temporal, bool) or not isinstance(temporal, (int, float)):
+        raise ConfigError(f"{name}: expected None, an int window >= 1 or a float in [0, 1), got {temporal!r}")
+    if isinstance(temporal, int):
+        if temporal < 1:
+            raise ConfigError(f"{name}: expected an int window >= 1 (frames), got {temporal}")
+        return temporal
+    if not (0.0 <= temporal < 1.0):
+        raise ConfigError(f"{name}: expected a float memory in [0, 1) (exponential moving average), got {temporal!r}")
+    return float(temporal)
+
+
+def _temporal_matrix(frames: int, temporal: int | float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(B, B) causal averaging weights over frames (rows sum to 1): a window or an exponential moving average."""
+    i = torch.arange(frames, device=device).view(-1, 1)
+    j = torch.arange(frames, device=device).view(1, -1)
+    lag = (i - j).to(dtype)
+    if isinstance(temporal, int):
+        w = ((j <= i) & (j > i - temporal)).to(dtype)
+        return w / w.sum(dim=1, keepdim=True)
+    alpha = float(temporal)
+    # m_0 = l_0, m_i = alpha m_{i-1} + (1 - alpha) l_i, unrolled: weights (1 - alpha) alpha^lag, alpha^i on frame 0
+    w = torch.where(j <= i, (1.0 - alpha) * torch.pow(torch.tensor(alpha, dtype=dtype, device=device), lag),
+                    torch.zeros((), dtype=dtype, device=device))
+    w[:, 0] = torch.pow(torch.tensor(alpha, dtype=dtype, device=device), lag[:, 0])
+    return w
+
+
+def smooth_log_average(lavg: torch.Tensor, *, temporal: int | float | None = None) -> torch.Tensor:
+    """Smooth per-frame log-average luminances over time (the batch axis is the frame axis).
+
+    ``(B,) -> (B,)``, causal (frame ``i`` sees frames ``<= i``), in the log domain:
+
+    * ``temporal=None`` (or ``1`` / ``0.0``): unchanged, every frame keeps its own key;
+    * an int ``k``: ``exp`` of the mean of ``log L_avg`` over frames ``i - k + 1 .. i`` (fewer at the start).
+      With equal frame sizes this is the spatio-temporal log-average of seed 003 eq. 15 (Kang et al. 2003 use the
+      current and the previous frame: ``k = 2``);
+    * a float ``alpha`` in [0, 1): an exponential moving average ``m_i = alpha m_{i-1} + (1 - alpha) log L_avg_i``,
+      ``m_0 = log L_avg_0``.
+
+    Example:
+        >>> lavg = torch.tensor([1.0, 4.0, 4.0])
+        >>> smooth_log_average(lavg, temporal=2)
+        tensor([1., 2., 4.])
+    """
+    temporal = check_temporal(temporal)
+    if temporal is None or lavg.numel() == 0:
+        return lavg
+    w = _temporal_matrix(lavg.shape[0], temporal, torch.float64, lavg.device)
+    return torch.exp(w @ torch.log(lavg.to(torch.float64))).to(lavg.dtype)
 
 
 def reinhard2002_statistics(
@@ -56,6 +121,7 @@ def tonemap_reinhard2002(
     white: float | None = None,
     gamma: str | float | None = "srgb",
     delta: float = 1e-6,
+    temporal: int | float | None = None,
 ) -> torch.Tensor:
     """Reinhard et al.'s global photographic operator: key scaling and the burn-out curve, per image.
 
@@ -79,6 +145,11 @@ def tonemap_reinhard2002(
             the largest ``L`` of each image (Reinhard's default), ``float('inf')`` gives eq. 3 ``L / (1 + L)``.
         gamma: display encoding after tone mapping: ``"srgb"``, a power-law gamma (> 0), or None (linear output).
         delta: relative offset inside the log-average (>= 0), guarding against black pixels.
+        temporal: video mode, the batch axis being time (frame ``i`` = ``radiance[i]``): None (default) keys every
+            image on its own log-average; an int window ``k`` or a float memory ``alpha`` in [0, 1) smooths the
+            log-average over the current and previous frames (:func:`smooth_log_average`; seed 003 eq. 15 is
+            ``k = 2``). Only the key is smoothed; with ``white=None`` the white point still follows each frame's
+            maximum, so use a fixed ``white`` (or ``inf``) for flicker-free video.
 
     Returns:
         display image ``(B, C, H, W)`` in [0, 1], dtype of ``radiance`` (float16/bfloat16 computed in float32).
@@ -87,11 +158,13 @@ def tonemap_reinhard2002(
         DTypeError: ``radiance`` is not floating point.
         ShapeError: ``radiance`` is not ``(B, C, H, W)`` with 1 or 3 channels.
         ValueRangeError: NaN/Inf or negative radiance.
-        ConfigError: bad ``key``, ``white``, ``gamma`` or ``delta``.
+        ConfigError: bad ``key``, ``white``, ``gamma``, ``delta`` or ``temporal``.
 
     References:
         E. Reinhard, M. Stark, P. Shirley and J. Ferwerda, "Photographic Tone Reproduction for Digital Images",
-        SIGGRAPH 2002, eq. 1-4 (the same log-average appears in seed 003, eq. 15).
+        SIGGRAPH 2002, eq. 1-4 (the same log-average appears in seed 003, eq. 15); S. B. Kang, M. Uyttendaele,
+        S. Winder and R. Szeliski, "High Dynamic Range Video", SIGGRAPH 2003 (temporal log-average; seed 003,
+        section 6.1.3).
 
     Example:
         >>> hdr = torch.rand(2, 3, 8, 8) * torch.tensor([1.0, 100.0]).view(2, 1, 1, 1)
@@ -105,6 +178,7 @@ def tonemap_reinhard2002(
     white_v = _check_white(white)
     gamma_v = check_gamma(gamma, "gamma")
     delta_v = check_positive(delta, "delta", allow_zero=True)
+    temporal_v = check_temporal(temporal)
     check_image(radiance, "radiance")  # float, 4-D, one aminmax pass for NaN / Inf / negatives
     b, c, h, w = radiance.shape
     if c not in (1, 3):
@@ -120,7 +194,9 @@ def tonemap_reinhard2002(
     for r0, r1 in row_blocks(radiance, b * c * w):
         lum[:, :, r0:r1] = luminance(radiance[:, :, r0:r1].to(dt))
     # pass 2: per-image statistics
-    lmax, _, scale = reinhard2002_statistics(lum, key=key_v, delta=delta_v)
+    lmax, lavg, scale = reinhard2002_statistics(lum, key=key_v, delta=delta_v)
+    if temporal_v is not None:
+        scale = key_v / smooth_log_average(lavg, temporal=temporal_v)
     # Work with u = L_w / L_max in [0, 1] and s = scale * L_max in [key / (1 + delta), key / delta], so that no
     # coefficient depends on the absolute radiance level:  L_d / L_w = (s / L_max) (1 + u k) / (1 + s u)  with
     # k = s / L_white^2 (L_white = s when white is None). Coefficients are formed in float64 and clamped to dt.
@@ -164,19 +240,241 @@ class TonemapReinhard2002(HDROp):
 
     Example:
         >>> TonemapReinhard2002(key=0.36).get_config()
-        {'key': 0.36, 'white': None, 'gamma': 'srgb', 'delta': 1e-06}
+        {'key': 0.36, 'white': None, 'gamma': 'srgb', 'delta': 1e-06, 'temporal': None}
     """
 
     def __init__(
-        self, *, key: float = 0.18, white: float | None = None, gamma: str | float | None = "srgb", delta: float = 1e-6
+        self,
+        *,
+        key: float = 0.18,
+        white: float | None = None,
+        gamma: str | float | None = "srgb",
+        delta: float = 1e-6,
+        temporal: int | float | None = None,
     ) -> None:
         super().__init__()
         check_positive(key, "key")
         _check_white(white)
         check_gamma(gamma, "gamma")
         check_positive(delta, "delta", allow_zero=True)
-        self.key, self.white, self.gamma, self.delta = key, white, gamma, delta
-        self._store_config(key=key, white=white, gamma=gamma, delta=delta)
+        check_temporal(temporal)
+        self.key, self.white, self.gamma, self.delta, self.temporal = key, white, gamma, delta, temporal
+        self._store_config(key=key, white=white, gamma=gamma, delta=delta, temporal=temporal)
 
     def forward(self, radiance: torch.Tensor) -> torch.Tensor:
-        return tonemap_reinhard2002(radiance, key=self.key, white=self.white, gamma=self.gamma, delta=self.delta)
+        return tonemap_reinhard2002(
+            radiance, key=self.key, white=self.white, gamma=self.gamma, delta=self.delta, temporal=self.temporal
+        )
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# local operator: dodging-and-burning (Reinhard et al. 2002, section 3.2, eq. 5-9)
+
+
+def _fast_len(n: int) -> int:
+    """Smallest length >= n whose prime factors are 2, 3 and 5 (fast FFT sizes)."""
+    m = max(1, n)
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
+
+
+def _gauss_transfer(sigma: float, radius: int, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """DFT (length ``n``) of the normalised, sampled 1-D Gaussian of ``sigma`` truncated at ``radius`` (real)."""
+    k = torch.arange(-radius, radius + 1, dtype=dtype, device=device)
+    g = torch.exp(-0.5 * (k / sigma) ** 2)
+    g = g / g.sum()
+    c = torch.zeros(n, dtype=dtype, device=device)
+    c[torch.remainder(torch.arange(-radius, radius + 1, device=device), n)] = g
+    return torch.fft.fft(c).real
+
+
+def reinhard2002_scale_space(
+    lum: torch.Tensor, *, key: float = 0.18, phi: float = 8.0, epsilon: float = 0.05, scales: int = 8,
+    ratio: float = 1.6,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Scale selection of the dodging-and-burning operator: the centre response at each pixel's chosen scale.
+
+    ``(B, 1, H, W)`` scaled luminance ``L`` (eq. 2) ``-> (B, 1, H, W), (B, 1, H, W)``: ``V1(x, y, s_m)`` and the
+    index ``m`` of the chosen scale (long). Scales ``s_i = ratio^i`` (``i = 0 .. scales - 1``, in pixels); the centre
+    profile ``R_1`` at scale ``s`` is a Gaussian with ``alpha_1 = 1 / (2 sqrt 2)``, i.e. standard deviation
+    ``s / 4`` pixels, and the surround ``R_2`` uses ``alpha_2 = ratio * alpha_1`` so that ``V2(s_i) = V1(s_{i+1})``
+    (``scales + 1`` blurs in all). ``V = (V1 - V2) / (2^phi key / s^2 + V1)`` (eq. 7) and, per pixel, ``s_m`` is the
+    largest scale with ``|V| < epsilon`` (eq. 8; the smallest scale where none qualifies).
+
+    The blurs are exact sampled-Gaussian convolutions (kernels truncated at 4 sigma, edge-replicated borders),
+    computed by FFT in float64 (one forward transform, one inverse per scale), so that the dark regions of
+    high-contrast images keep their relative precision.
+
+    Example:
+        >>> v1, m = reinhard2002_scale_space(torch.full((1, 1, 8, 8), 0.5, dtype=torch.float64))
+        >>> bool(torch.allclose(v1, torch.full_like(v1, 0.5))), int(m.min())  # flat image: largest scale
+        (True, 7)
+    """
+    b, _, h, w = lum.shape
+    dev = lum.device
+    f64 = torch.float64
+    sigmas = [ratio**i / 4.0 for i in range(scales + 1)]
+    radii = [max(1, math.ceil(4.0 * s)) for s in sigmas]
+    pad = max(radii)
+    hp, wp = _fast_len(h + 2 * pad), _fast_len(w + 2 * pad)
+    x = torch.nn.functional.pad(lum.to(f64), (pad, pad, pad, pad), mode="replicate")
+    x = torch.nn.functional.pad(x, (0, wp - x.shape[-1], 0, hp - x.shape[-2]), mode="replicate")
+    spec = torch.fft.rfft2(x)
+    del x
+
+    def blur(i: int) -> torch.Tensor:
+        gh = _gauss_transfer(sigmas[i], radii[i], hp, f64, dev)
+        gw = _gauss_transfer(sigmas[i], radii[i], wp, f64, dev)[: wp // 2 + 1]
+        out = torch.fft.irfft2(spec * (gh[:, None] * gw[None, :]), s=(hp, wp))
+        return out[..., pad : pad + h, pad : pad + w].clamp_min(0.0)
+
+    v1 = blur(0)
+    sel = v1.clone()
+    idx = torch.zeros((b, 1, h, w), dtype=torch.long, device=dev)
+    base = (2.0**phi) * key
+    for i in range(scales):
+        v2 = blur(i + 1)
+        s = ratio**i
+        ok = (v1 - v2).abs() < epsilon * (base / (s * s) + v1)
+        sel = torch.where(ok, v1, sel)
+        idx = torch.where(ok, torch.full_like(idx, i), idx)
+        v1 = v2
+    return sel, idx
+
+
+def _check_local_args(key, phi, epsilon, scales, ratio, gamma, delta, temporal):
+    key_v = check_positive(key, "key")
+    phi_v = check_positive(phi, "phi", allow_zero=True)
+    eps_v = check_positive(epsilon, "epsilon")
+    scales_v = check_int(scales, "scales", minimum=1, maximum=32)
+    ratio_v = check_positive(ratio, "ratio")
+    if ratio_v <= 1.0:
+        raise ConfigError(f"ratio: expected a number > 1 (scale ratio), got {ratio!r}")
+    return key_v, phi_v, eps_v, scales_v, ratio_v, check_gamma(gamma, "gamma"), check_positive(
+        delta, "delta", allow_zero=True), check_temporal(temporal)
+
+
+def tonemap_reinhard2002_local(
+    radiance: torch.Tensor,
+    *,
+    key: float = 0.18,
+    phi: float = 8.0,
+    epsilon: float = 0.05,
+    scales: int = 8,
+    ratio: float = 1.6,
+    gamma: str | float | None = "srgb",
+    delta: float = 1e-6,
+    temporal: int | float | None = None,
+) -> torch.Tensor:
+    """Reinhard et al.'s local photographic operator (automatic dodging-and-burning), per image.
+
+    ``(B, C, H, W) -> (B, C, H, W)`` in [0, 1]. With the scaled luminance ``L = key / L_avg * L_w`` of the global
+    operator (eq. 1-2, same ``delta`` and ``temporal`` handling as :func:`tonemap_reinhard2002`), a Gaussian scale
+    space of ``L`` picks at each pixel the largest surround without a strong edge
+    (:func:`reinhard2002_scale_space`, eq. 5-8), and ``L_d = L / (1 + V1(x, y, s_m))`` (eq. 9). Colour: RGB times
+    ``L_d / L_w = (key / L_avg) / (1 + V1)`` (no division by ``L_w``, so black stays black), clipped to [0, 1] and
+    encoded with ``gamma``. Scale-invariant like the global operator.
+
+    Monotonicity (what holds, tested): a spatially constant image maps to ``L / (1 + L)`` (eq. 3); on a linear
+    luminance ramp the surround equals the centre, the largest scale is chosen everywhere and the output increases
+    along the ramp; for a fixed choice of scales the output increases with the pixel's own luminance. It is not
+    globally monotone: where a brighter pixel makes a smaller scale qualify, its surround brightens and the output
+    can drop slightly (the local contrast the operator is for).
+
+    Args:
+        radiance: scene-linear radiance ``(B, C, H, W)``, ``C`` in (1, 3), finite, >= 0.
+        key: key value ``a`` (> 0), also in the scale-selection threshold ``2^phi a / s^2``.
+        phi: sharpening parameter (>= 0; paper: 8).
+        epsilon: scale-selection threshold (> 0; paper: 0.05).
+        scales: number of scales (1..32; paper: 8, i.e. ``s`` = 1 .. 27 pixels with ``ratio = 1.6``).
+        ratio: ratio between consecutive scales and between surround and centre (> 1; paper: 1.6).
+        gamma: display encoding: ``"srgb"``, a power-law gamma (> 0), or None (linear output).
+        delta: relative offset inside the log-average (>= 0).
+        temporal: video key smoothing over the batch (= time) axis, see :func:`tonemap_reinhard2002`.
+
+    Returns:
+        display image ``(B, C, H, W)`` in [0, 1], dtype of ``radiance``.
+
+    Raises:
+        DTypeError: ``radiance`` is not floating point.
+        ShapeError: ``radiance`` is not ``(B, C, H, W)`` with 1 or 3 channels.
+        ValueRangeError: NaN/Inf or negative radiance.
+        ConfigError: bad ``key``, ``phi``, ``epsilon``, ``scales``, ``ratio``, ``gamma``, ``delta`` or ``temporal``.
+
+    References:
+        E. Reinhard, M. Stark, P. Shirley and J. Ferwerda, "Photographic Tone Reproduction for Digital Images",
+        SIGGRAPH 2002, section 3.2, eq. 5-9.
+
+    Example:
+        >>> hdr = torch.rand(1, 3, 16, 16, dtype=torch.float64) * 100
+        >>> ldr = tonemap_reinhard2002_local(hdr)
+        >>> ldr.shape, bool(ldr.min() >= 0), bool(ldr.max() <= 1)
+        (torch.Size([1, 3, 16, 16]), True, True)
+    """
+    key_v, phi_v, eps_v, scales_v, ratio_v, gamma_v, delta_v, temporal_v = _check_local_args(
+        key, phi, epsilon, scales, ratio, gamma, delta, temporal)
+    check_image(radiance, "radiance")
+    b, c, h, w = radiance.shape
+    if c not in (1, 3):
+        raise ShapeError(f"radiance: expected 1 or 3 channels, got {c} in shape {tuple(radiance.shape)}")
+    dt = accum_dtype(radiance.dtype)
+    if radiance.numel() == 0:
+        return torch.empty_like(radiance, memory_format=torch.contiguous_format)
+    lum = luminance(radiance.to(dt))
+    _, lavg, _ = reinhard2002_statistics(lum, key=key_v, delta=delta_v)
+    lavg = smooth_log_average(lavg.to(torch.float64), temporal=temporal_v)
+    scale = (key_v / lavg).clamp_max(torch.finfo(dt).max).view(b, 1, 1, 1)  # float64, finite
+    v1, _ = reinhard2002_scale_space(lum.to(torch.float64) * scale, key=key_v, phi=phi_v, epsilon=eps_v,
+                                     scales=scales_v, ratio=ratio_v)
+    ratio_map = (scale / (1.0 + v1)).to(dt)
+    out = (radiance.to(dt) * ratio_map).clamp(0.0, 1.0)
+    return encode_display(out, gamma_v).to(radiance.dtype)
+
+
+@register_op(
+    "tonemap.reinhard2002_local",
+    inputs=("radiance",),
+    outputs=("ldr",),
+    function=tonemap_reinhard2002_local,
+    differentiable=False,
+    compilable=False,
+    deterministic=True,
+)
+class TonemapReinhard2002Local(HDROp):
+    """Reinhard et al. 2002 local dodging-and-burning operator (module form of :func:`tonemap_reinhard2002_local`).
+
+    Example:
+        >>> TonemapReinhard2002Local(scales=6).get_config()["scales"]
+        6
+    """
+
+    def __init__(
+        self,
+        *,
+        key: float = 0.18,
+        phi: float = 8.0,
+        epsilon: float = 0.05,
+        scales: int = 8,
+        ratio: float = 1.6,
+        gamma: str | float | None = "srgb",
+        delta: float = 1e-6,
+        temporal: int | float | None = None,
+    ) -> None:
+        super().__init__()
+        _check_local_args(key, phi, epsilon, scales, ratio, gamma, delta, temporal)
+        self.key, self.phi, self.epsilon, self.scales, self.ratio = key, phi, epsilon, scales, ratio
+        self.gamma, self.delta, self.temporal = gamma, delta, temporal
+        self._store_config(key=key, phi=phi, epsilon=epsilon, scales=scales, ratio=ratio, gamma=gamma, delta=delta,
+                           temporal=temporal)
+
+    def forward(self, radiance: torch.Tensor) -> torch.Tensor:
+        return tonemap_reinhard2002_local(
+            radiance, key=self.key, phi=self.phi, epsilon=self.epsilon, scales=self.scales, ratio=self.ratio,
+            gamma=self.gamma, delta=self.delta, temporal=self.temporal,
+        )

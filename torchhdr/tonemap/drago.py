@@ -1,0 +1,332 @@
+"""Drago et al. 2003 adaptive logarithmic mapping (with the bias power), and OpenCV's TonemapDrago variant."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..color.luminance import luminance
+from ..core.checks import (
+    check_choice,
+    check_float,
+    check_image,
+    check_ndim,
+    check_positive,
+    value_checks_enabled,
+)
+from ..core.errors import ConfigError, ShapeError
+from ..core.numerics import accum_dtype
+from ..core.registry import HDROp, register_op
+from ._common import check_gamma, encode_display, row_blocks
+from .reinhard import check_temporal, reinhard2002_statistics, smooth_log_average
+
+__all__ = ["TonemapDrago2003", "drago2003_peak", "tonemap_drago2003"]
+
+VARIANTS = ("paper", "opencv")
+#: OpenCV converts its BGR image with COLOR_RGB2GRAY: the 0.299 weight lands on blue; in RGB order:
+_OPENCV_GREY = (0.114, 0.587, 0.299)
+_OPENCV_LOG_FLOOR = 1e-4  # OpenCV's log_: log(max(x, 1e-4))
+_DBL_EPS = 2.220446049250313e-16
+
+
+def _check_args(bias, ld_max, saturation, gamma, variant, delta, temporal):
+    b = check_positive(bias, "bias")
+    if b > 1.0:
+        raise ConfigError(f"bias: expected a number in (0, 1] (paper: 0.7 .. 0.9, default 0.85), got {bias!r}")
+    return (b, check_positive(ld_max, "ld_max"), check_positive(saturation, "saturation"), check_gamma(gamma, "gamma"),
+            check_choice(variant, "variant", VARIANTS), check_positive(delta, "delta", allow_zero=True),
+            check_temporal(temporal))
+
+
+def _log_den(u: torch.Tensor, p: float) -> torch.Tensor:
+    """``log(2 + 8 u^p)`` for u in [0, 1]; the power as exp(p log u) (several times faster than pow on CPU)."""
+    if p == 0.0:
+        return torch.full_like(u, math.log(10.0))
+    if torch.is_grad_enabled() and u.requires_grad:
+        return torch.log(torch.exp(torch.log(u) * p) * 8.0 + 2.0)
+    return torch.log(torch.exp(torch.log(u).mul_(p)).mul_(8.0).add_(2.0))
+
+
+def _slope_sign(t: torch.Tensor, m: torch.Tensor, p: float) -> torch.Tensor:
+    """t * d/dt of log(1 + m t) / log(2 + 8 t^p), times the positive denominator^2: its sign is the slope's."""
+    tp = t.pow(p)
+    den = 2.0 + 8.0 * tp
+    return (m * t / (1.0 + m * t)) * torch.log(den) - torch.log1p(m * t) * (8.0 * p * tp / den)
+
+
+def drago2003_peak(xmax: torch.Tensor, *, bias: float = 0.85, stages: int = 5, points: int = 32) -> torch.Tensor:
+    """Where Drago's curve stops increasing: ``t* in (0, 1]`` with ``f(t) = log(1 + xmax t) / log(2 + 8 t^p)``.
+
+    ``(B,) -> (B,)`` float64, ``p = log(bias) / log(0.5)``. ``f`` rises from 0, and for a large dynamic range
+    ``xmax = L_wmax / L_wa`` (above about ``2e5`` at ``bias = 0.85``, much less for smaller biases) it peaks before
+    ``t = 1`` and falls towards the brightest pixel (its slope changes sign at most once; checked numerically over
+    ``xmax`` in [1, 1e14] and bias in [0.05, 1]). The tone mappers clamp ``L_w / L_wmax`` at ``t*``, so the output
+    never decreases with luminance; where ``f`` is increasing on all of [0, 1] (the usual case) ``t* = 1`` and
+    nothing changes. Found by ``stages`` rounds of a ``points``-point grid search on the slope's sign in ``log t``
+    over [-80, 0] (resolution ``80 / points^stages``, 2.4e-6 by default), keeping the last point where the curve
+    still rises, so the clamp never lands past the peak; vectorised over the batch, no host synchronisation.
+
+    Example:
+        >>> drago2003_peak(torch.tensor([100.0, 1e9]), bias=0.85).tolist()[0]
+        1.0
+    """
+    m = xmax.to(torch.float64).clamp_min(0.0)
+    p = math.log(bias) / math.log(0.5)
+    one = torch.ones_like(m)
+    if p == 0.0 or m.numel() == 0:
+        return one
+    lo = torch.full_like(m, -80.0)  # log t; the slope is positive as t -> 0
+    hi = torch.zeros_like(m)
+    frac = torch.linspace(0.0, 1.0, points + 1, dtype=torch.float64, device=m.device)
+    for _ in range(stages):
+        grid = lo[:, None] + (hi - lo)[:, None] * frac  # (B, points + 1)
+        up = _slope_sign(torch.exp(grid), m[:, None], p) > 0
+        idx = (up.sum(dim=1, keepdim=True) - 1).clamp(0, points - 1)  # last rising point (one sign change)
+        lo, hi = grid.gather(1, idx)[:, 0], grid.gather(1, idx + 1)[:, 0]
+    rising = _slope_sign(one, m, p) >= 0
+    return torch.where(rising, one, torch.exp(lo))
+
+
+def tonemap_drago2003(
+    radiance: torch.Tensor,
+    *,
+    bias: float = 0.85,
+    ld_max: float = 100.0,
+    saturation: float = 1.0,
+    gamma: str | float | None = "srgb",
+    variant: str = "paper",
+    delta: float = 1e-6,
+    temporal: int | float | None = None,
+) -> torch.Tensor:
+    """Drago et al.'s adaptive logarithmic mapping: log compression whose base varies with a bias power.
+
+    ``(B, C, H, W) -> (B, C, H, W)`` in [0, 1], per image. ``variant="paper"`` (eq. 4 of the paper): world
+    luminance ``L_w`` (Rec. 709), world adaptation luminance ``L_wa`` = log-average (as in
+    :func:`~torchhdr.tonemap.reinhard2002_statistics`, ``delta`` relative to the maximum), ``x = L_w / L_wa``,
+    ``x_max = L_wmax / L_wa``, and
+
+    ``L_d = (ld_max / 100) / log10(x_max + 1) * log(x + 1) / log(2 + 8 (x / x_max)^(log(bias) / log(0.5)))``;
+
+    colour ``C_d = (C / L_w)^saturation L_d``, clipped to [0, 1] and encoded with ``gamma``. The brightest luminance
+    maps to ``ld_max / 100`` (1 with the default 100 cd/m^2). Scale-invariant.
+
+    ``variant="opencv"`` reproduces ``cv2.createTonemapDrago(gamma, saturation, bias)`` (use the
+    ``drago_opencv`` preset, gamma 1.0): a per-image min-max stretch of the radiance to [0, 1] first, grey with
+    OpenCV's weights (it applies ``COLOR_RGB2GRAY`` to BGR data: 0.114 R + 0.587 G + 0.299 B), the log-average of
+    ``max(grey, 1e-4)``, no ``ld_max`` factor, and a final min-max stretch followed by ``x^(1 / gamma)``;
+    ``ld_max`` and ``delta`` are unused. Unlike OpenCV, black pixels give 0, not NaN.
+
+    Both variants clamp ``x / x_max`` at the peak of the curve (:func:`drago2003_peak`) so that the output is
+    non-decreasing in luminance even for extreme dynamic ranges where the published curve turns down; elsewhere the
+    result is the published formula.
+
+    Args:
+        radiance: scene-linear radiance ``(B, C, H, W)``, ``C`` in (1, 3) (grey: the channel itself), finite, >= 0.
+        bias: the bias ``b`` in (0, 1] (paper: 0.85; 1 gives a plain ``log10``-base curve, smaller is brighter).
+        ld_max: maximum display luminance in cd/m^2 (> 0; paper: 100), ``paper`` only.
+        saturation: exponent on the colour ratios ``C / L_w`` (> 0; 1 keeps the hue and saturation).
+        gamma: ``"srgb"``, a power-law gamma (> 0) or None (linear). OpenCV's ``gamma`` is the power-law one.
+        variant: ``"paper"`` or ``"opencv"`` (see above).
+        delta: relative offset inside the log-average (>= 0), ``paper`` only.
+        temporal: video mode (batch = time): smooth ``log L_wa`` over frames, see
+            :func:`~torchhdr.tonemap.smooth_log_average`.
+
+    Returns:
+        display image ``(B, C, H, W)`` in [0, 1], dtype of ``radiance`` (half types computed in float32).
+
+    Raises:
+        DTypeError: ``radiance`` is not floating point.
+        ShapeError: ``radiance`` is not ``(B, C, H, W)`` with 1 or 3 channels.
+        ValueRangeError: NaN/Inf or negative radiance.
+        ConfigError: bad ``bias``, ``ld_max``, ``saturation``, ``gamma``, ``variant``, ``delta`` or ``temporal``.
+
+    References:
+        F. Drago, K. Myszkowski, T. Annen and N. Chiba, "Adaptive Logarithmic Mapping For Displaying High Contrast
+        Scenes", Computer Graphics Forum (Eurographics) 22(3), 2003, eq. 4; OpenCV ``modules/photo/src/tonemap.cpp``
+        (TonemapDrago) for the ``opencv`` variant.
+
+    Example:
+        >>> hdr = torch.rand(2, 3, 8, 8) * torch.tensor([1.0, 1000.0]).view(2, 1, 1, 1)
+        >>> ldr = tonemap_drago2003(hdr)
+        >>> ldr.shape, bool(ldr.min() >= 0), bool(ldr.max() <= 1)
+        (torch.Size([2, 3, 8, 8]), True, True)
+        >>> torch.allclose(tonemap_drago2003(hdr * 8), ldr, atol=1e-5)  # scale-invariant
+        True
+    """
+    bias_v, ld_max_v, sat_v, gamma_v, variant_v, delta_v, temporal_v = _check_args(
+        bias, ld_max, saturation, gamma, variant, delta, temporal)
+    if variant_v == "opencv":  # its min / max scan does the value check
+        check_float(radiance, "radiance")
+        check_ndim(radiance, 4, "radiance", "(B, C, H, W)")
+    else:
+        check_image(radiance, "radiance")
+    b, c, h, w = radiance.shape
+    if c not in (1, 3):
+        raise ShapeError(f"radiance: expected 1 or 3 channels, got {c} in shape {tuple(radiance.shape)}")
+    ldr = torch.empty_like(radiance, memory_format=torch.contiguous_format)
+    if radiance.numel() == 0:
+        return ldr
+    if variant_v == "opencv":
+        if gamma_v == 1.0:
+            gamma_v = None  # x^(1/1): skip the power
+        return _drago_opencv(radiance, ldr, bias_v, sat_v, gamma_v, temporal_v)
+    dt = accum_dtype(radiance.dtype)
+    dev = radiance.device
+    p = math.log(bias_v) / math.log(0.5)
+
+    lum = torch.empty((b, 1, h, w), dtype=dt, device=dev)
+    for r0, r1 in row_blocks(radiance, b * c * w):
+        lum[:, :, r0:r1] = luminance(radiance[:, :, r0:r1].to(dt))
+    lmax, lavg, _ = reinhard2002_statistics(lum, key=1.0, delta=delta_v)
+    lavg = smooth_log_average(lavg.to(torch.float64), temporal=temporal_v)
+    lmax64 = lmax.to(torch.float64)
+    xmax = lmax64 / lavg  # in [1 / (1 + delta), 1 / delta] without temporal smoothing; 0 for black images
+    tpk = drago2003_peak(xmax, bias=bias_v)
+    fpk = torch.log1p(xmax * tpk) / torch.log(2.0 + 8.0 * tpk.pow(p))  # = log10(1 + xmax) when tpk = 1
+    ok = xmax > 0
+    c1 = torch.where(ok, (ld_max_v / 100.0) / torch.where(ok, fpk, torch.ones_like(fpk)), torch.zeros_like(fpk))
+    inv_lmax = torch.where(lmax64 > 0, 1.0 / lmax64.clamp_min(1e-300), torch.zeros_like(lmax64))
+    big = torch.finfo(dt).max
+
+    def coef(x: torch.Tensor) -> torch.Tensor:
+        return x.clamp(-big, big).to(dt).view(b, 1, 1, 1)
+
+    inv_l, xmax_c, tpk_c, c1_c = coef(inv_lmax), coef(xmax), coef(tpk), coef(c1)
+    tiny = torch.finfo(dt).tiny
+    for r0, r1 in row_blocks(radiance, b * c * w):
+        lw = lum[:, :, r0:r1]
+        u = torch.minimum(lw * inv_l, tpk_c)
+        ld = torch.log(u * xmax_c + 1.0) / _log_den(u, p) * c1_c
+        rad = radiance[:, :, r0:r1].to(dt) if c == 3 else None
+        if c == 1:
+            out = ld  # grey: the display luminance itself (no C / L_w ratio rounding)
+        elif sat_v == 1.0:
+            out = rad * (ld / lw.clamp_min(tiny))
+        else:
+            out = (rad / lw.clamp_min(tiny)).pow(sat_v) * ld
+        ldr[:, :, r0:r1] = encode_display(out.clamp(0.0, 1.0), gamma_v)
+    return ldr
+
+
+def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
+    """The ``opencv`` variant (see :func:`tonemap_drago2003`); writes into ``ldr``."""
+    b, c, h, w = radiance.shape
+    dt = accum_dtype(radiance.dtype)
+    dev = radiance.device
+    f64 = torch.float64
+    p = math.log(bias) / math.log(0.5)
+    # 1. linear min-max stretch over all channels and pixels (cv::Tonemap with gamma 1); the same scan validates
+    mn, mx = radiance.amin(dim=(1, 2, 3)), radiance.amax(dim=(1, 2, 3))  # (aminmax(dim) is ~10x slower on CPU)
+    if value_checks_enabled():
+        lo_v, hi_v = torch.stack([mn.min(), mx.max()]).tolist()  # NaN propagates, +-Inf shows at an end
+        if not (math.isfinite(lo_v) and math.isfinite(hi_v) and lo_v >= 0.0):
+            check_image(radiance, "radiance")  # raises the detailed error
+    rng = mx.to(f64) - mn.to(f64)
+    stretch = rng > _DBL_EPS
+    k = torch.where(stretch, 1.0 / torch.where(stretch, rng, torch.ones_like(rng)), torch.ones_like(rng))
+    off = torch.where(stretch, mn.to(f64), torch.zeros_like(rng))
+    k_c, off_c = k.to(dt).view(b, 1, 1, 1), off.to(dt).view(b, 1, 1, 1)
+    wk_c = [(k * wt).to(dt).view(b, 1, 1, 1) for wt in _OPENCV_GREY]
+    koff_c = (k * off).to(dt).view(b, 1, 1, 1)
+    # 2. grey of the stretched image, and the log-average of max(grey, 1e-4)
+    grey = torch.empty((b, 1, h, w), dtype=dt, device=dev)
+    logsum = torch.zeros(b, dtype=f64, device=dev)
+    for r0, r1 in row_blocks(radiance, b * c * w):
+        x = radiance[:, :, r0:r1].to(dt)
+        g = grey[:, :, r0:r1]
+        if c == 3:  # grey of the stretched image: sum_c w_c k (x_c - off) = sum_c (w_c k) x_c - k off (sum w = 1)
+            torch.mul(x[:, 0:1], wk_c[0], out=g).addcmul_(x[:, 1:2], wk_c[1]).addcmul_(x[:, 2:3], wk_c[2])
+            g.sub_(koff_c)
+        else:
+            g.copy_(x).sub_(off_c).mul_(k_c)
+        logsum += torch.log(g.clamp_min(_OPENCV_LOG_FLOOR)).sum(dim=(1, 2, 3)).to(f64)  # (pairwise block sums)
+    mean = torch.exp(logsum / (h * w))
+    mean = smooth_log_average(mean, temporal=temporal)
+    gmax = grey.amax(dim=(1, 2, 3)).to(f64) / mean  # max of grey / mean
+    tpk = drago2003_peak(gmax, bias=bias)
+    inv_gmax = torch.where(gmax > 0, 1.0 / gmax.clamp_min(1e-300), torch.zeros_like(gmax))
+    inv_gmaxg_c = (inv_gmax / mean).to(dt).view(b, 1, 1, 1)  # grey -> g / gmax
+    kmean_c = (k * mean).to(dt).view(b, 1, 1, 1)
+    one = torch.ones((), dtype=dt, device=dev)
+    tpk_c, gmax_c = tpk.to(dt).view(b, 1, 1, 1), gmax.to(dt).view(b, 1, 1, 1)
+    tiny = torch.finfo(dt).tiny
+    # 3. map = log(g + 1) / log(2 + 8 (g / gmax)^p) and the per-pixel factor q with out_c = (x_c - off)^s q,
+    # (img / g)^s map = (x - off)^s (k mean / grey)^s map; q overwrites grey. Only the maximum of the output is
+    # needed before writing it: the brightest channel times q. The minimum is 0: some channel of some pixel is the
+    # image minimum, where img = 0 (and img >= 0 everywhere); when the image is constant nothing is stretched
+    # (as in OpenCV) and the output is left as it is.
+    hi = torch.zeros((b,), dtype=f64, device=dev)
+    for r0, r1 in row_blocks(radiance, b * c * w):
+        grey_blk = grey[:, :, r0:r1]
+        u = torch.minimum(grey_blk * inv_gmaxg_c, tpk_c)  # g / gmax, with g = grey / mean
+        mp = torch.log(torch.addcmul(one, u, gmax_c)).div_(_log_den(u, p))  # log(g + 1) / log(2 + 8 u^p)
+        if c == 1:
+            q = mp  # img / g = mean for grey: a constant the final stretch removes
+            top = q
+        else:
+            rad = radiance[:, :, r0:r1]
+            ratio = kmean_c / grey_blk.clamp_min(tiny)  # 0 in every channel where grey = 0 (x = off there)
+            q = (ratio if saturation == 1.0 else ratio.pow_(saturation)).mul_(mp)
+            brightest = torch.maximum(torch.maximum(rad[:, 0:1], rad[:, 1:2]), rad[:, 2:3]).to(dt).sub_(off_c)
+            top = (brightest if saturation == 1.0 else brightest.pow_(saturation)).mul_(q)
+        hi = torch.maximum(hi, top.amax(dim=(1, 2, 3)).to(f64))
+        grey_blk.copy_(q)
+    # 4. final min-max stretch and power-law gamma, written once into the output
+    k2 = torch.where(stretch & (hi > _DBL_EPS), 1.0 / hi.clamp_min(_DBL_EPS), torch.ones_like(hi))
+    k2_c = k2.to(dt).view(b, 1, 1, 1)
+    direct = ldr.dtype == dt and gamma is None
+    for r0, r1 in row_blocks(radiance, b * c * w):
+        q = grey[:, :, r0:r1] * k2_c
+        if c == 1:
+            out = q
+        else:
+            rad = radiance[:, :, r0:r1].to(dt)
+            x = torch.sub(rad, off_c, out=ldr[:, :, r0:r1]) if direct else rad - off_c
+            out = (x if saturation == 1.0 else x.pow_(saturation)).mul_(q)
+        out = out.clamp_(0.0, 1.0)
+        if c == 1 or not direct:
+            ldr[:, :, r0:r1] = encode_display(out, gamma)
+    return ldr
+
+
+@register_op(
+    "tonemap.drago2003",
+    inputs=("radiance",),
+    outputs=("ldr",),
+    function=tonemap_drago2003,
+    differentiable=True,
+    compilable=False,
+    deterministic=True,
+)
+class TonemapDrago2003(HDROp):
+    """Drago et al. 2003 adaptive logarithmic tone mapping (module form of :func:`tonemap_drago2003`).
+
+    Example:
+        >>> TonemapDrago2003(variant="opencv", gamma=1.0).get_config()["variant"]
+        'opencv'
+    """
+
+    def __init__(
+        self,
+        *,
+        bias: float = 0.85,
+        ld_max: float = 100.0,
+        saturation: float = 1.0,
+        gamma: str | float | None = "srgb",
+        variant: str = "paper",
+        delta: float = 1e-6,
+        temporal: int | float | None = None,
+    ) -> None:
+        super().__init__()
+        _check_args(bias, ld_max, saturation, gamma, variant, delta, temporal)
+        self.bias, self.ld_max, self.saturation, self.gamma = bias, ld_max, saturation, gamma
+        self.variant, self.delta, self.temporal = variant, delta, temporal
+        self._store_config(bias=bias, ld_max=ld_max, saturation=saturation, gamma=gamma, variant=variant,
+                           delta=delta, temporal=temporal)
+
+    def forward(self, radiance: torch.Tensor) -> torch.Tensor:
+        return tonemap_drago2003(
+            radiance, bias=self.bias, ld_max=self.ld_max, saturation=self.saturation, gamma=self.gamma,
+            variant=self.variant, delta=self.delta, temporal=self.temporal,
+        )

@@ -161,6 +161,93 @@ def test_early_stopping_and_iteration_count():
     assert not torch.allclose(b, c)
 
 
+# ---------------------------------------------------------------- stacks that never observe the mid level
+
+
+def _without_mid(x: torch.Tensor, c: int | None = None) -> torch.Tensor:
+    """Move every pixel at level 128 (of channel c, or all channels) to 127 or 129 (checkerboard of the pixel)."""
+    lev = (x.double() * 255).round()
+    h, w = x.shape[-2:]
+    ar_h, ar_w = torch.arange(h, device=x.device), torch.arange(w, device=x.device)
+    alt = ((ar_h[:, None] + ar_w[None, :]) % 2 * 2 - 1).to(lev)  # -1 / +1
+    moved = torch.where(lev == 128, 128 + alt, lev)
+    if c is not None:
+        moved = torch.where(torch.arange(x.shape[2], device=x.device).reshape(1, 1, -1, 1, 1) == c, moved, lev)
+    assert not bool((moved == 128).all())
+    return (moved / 255).to(x.dtype)
+
+
+def _geo_mid(g: torch.Tensor, observed: np.ndarray) -> float:
+    """g at 128 by log-linear interpolation between the nearest observed levels (one channel, numpy)."""
+    lev = np.flatnonzero(observed)
+    lo, hi = lev[lev <= 128].max(), lev[lev >= 128].min()
+    a = (128 - lo) / (hi - lo) if hi > lo else 0.0
+    return float(np.exp((1 - a) * np.log(g[lo]) + a * np.log(g[hi])))
+
+
+@pytest.mark.parametrize("finalize", [True, False])
+def test_missing_mid_level_does_not_affect_other_stacks(finalize, dtype, device):
+    x1, t1, truth = _stack(seed=0, frames=5, dtype=dtype, device=device)
+    x2, _, _ = _stack(seed=4, frames=5, dtype=dtype, device=device)
+    odd = _without_mid(x2)
+    assert not bool(((odd * 255).round() == 128).any())
+    x = torch.cat([x1, odd, x1.flip(-1)])
+    t = torch.cat([t1, t1 * 2.0, t1 * 0.5])
+    both = calibrate_robertson(x, t, finalize=finalize)
+    tol = 1e-12 if dtype == torch.float64 else 1e-6
+    for b in range(3):  # every stack as if it were alone (the odd one no longer makes the batch raise)
+        alone = calibrate_robertson(x[b : b + 1], t[b : b + 1], finalize=finalize)
+        torch.testing.assert_close(both[b : b + 1], alone, atol=tol, rtol=tol)
+    # stacks that do observe 128: exactly normalised there, as before
+    torch.testing.assert_close(both[[0, 2], :, 128], torch.ones_like(both[[0, 2], :, 128]), atol=0, rtol=0)
+    if finalize:
+        g = both[1].double()
+        assert bool(torch.isfinite(g).all()) and bool((g > 0).all()) and bool((g.diff(dim=-1) >= 0).all())
+        torch.testing.assert_close(g[:, 128], torch.ones_like(g[:, 128]), atol=1e-12, rtol=0)  # filled gap is 1
+        rmse = inverse_crf_rmse(both[1:2].double(), truth.double()).item()
+        assert rmse <= 0.02, f"inverse-CRF RMSE {rmse:.4f} without the mid level"  # measured 0.0077 (0.0075 with it)
+        assert both.device.type == device.type and both.dtype == dtype
+
+
+@pytest.mark.parametrize("weights", ["gaussian", "hat"])
+def test_missing_mid_level_gauge_only_scales_the_plain_iteration(weights):
+    """Without level 128 the curve is the plain iteration of eq. 3.18 / 3.19 (any gauge: here g(100) = 1),
+    rescaled so that its log-linear interpolation at 128 between the nearest observed levels is 1."""
+    x, t, _ = _stack(seed=3, frames=3, dtype=torch.float64)
+    odd = _without_mid(x)
+    z_idx = (odd[0, :, 1] * 255).round().long().reshape(3, -1).numpy()
+    w = robertson_level_weights(256, weights=weights).numpy()
+    n_lev, iters = 256, 7
+    g = np.arange(n_lev) / 128
+    card = np.bincount(z_idx.ravel(), minlength=n_lev)
+    tt = t[0].double().numpy()
+    for _ in range(iters):
+        den = (w[z_idx] * tt[:, None] ** 2).sum(0)
+        e = np.where(den > 0, (w[z_idx] * tt[:, None] * g[z_idx]).sum(0) / np.where(den > 0, den, 1), 0)
+        num = np.bincount(z_idx.ravel(), weights=(tt[:, None] * e[None]).ravel(), minlength=n_lev)
+        g = np.where(card > 0, num / np.maximum(card, 1), 0)
+        g = g / g[100]
+    g = g / _geo_mid(g, (card > 0) & (w > 0))
+    ours = calibrate_robertson(odd, t.double(), max_iter=iters, threshold=0.0, weights=weights, finalize=False)
+    assert float(ours[0, 1, 128]) == 0.0  # the raw curve is 0 at the unobserved level
+    np.testing.assert_allclose(ours[0, 1].numpy(), g, rtol=1e-9, atol=1e-12)
+
+
+def test_missing_mid_level_in_one_channel_and_uninformative_channel():
+    x, t, _ = _stack(seed=5, frames=5, dtype=torch.float64)
+    ref = calibrate_robertson(x, t)
+    odd = _without_mid(x, c=0)
+    lut = calibrate_robertson(odd, t)
+    torch.testing.assert_close(lut[:, 1:], ref[:, 1:], atol=0, rtol=0)  # the other channels are untouched
+    assert bool(torch.isfinite(lut).all()) and bool((lut.diff(dim=-1) >= 0).all())
+    # a channel that only holds the clipping levels (weight 0) says nothing about g: NaN there, others unaffected
+    dead = x.clone()
+    dead[:, :, 2] = (dead[:, :, 2] > 0.5).to(dead)
+    out = calibrate_robertson(dead, t)
+    assert bool(torch.isnan(out[:, 2]).all())
+    torch.testing.assert_close(out[:, :2], ref[:, :2], atol=0, rtol=0)
+
+
 # ---------------------------------------------------------------- batching, module, inputs
 
 
@@ -234,5 +321,6 @@ def test_bad_inputs():
         calibrate_robertson(x, torch.tensor([0.25, 1.0, 4.0]))
     with pytest.raises(ConfigError, match="levels"):
         calibrate_robertson(x, t, levels=2)
-    with pytest.raises(ValueRangeError, match="mid level 128"):
-        calibrate_robertson(torch.full((1, 2, 1, 4, 4), 0.1), torch.tensor([[1.0, 2.0]]))
+    # a stack without the mid level is not an error any more (see the tests of the mid-level gauge above)
+    flat = calibrate_robertson(torch.full((1, 2, 1, 4, 4), 0.1), torch.tensor([[1.0, 2.0]]))
+    assert bool(torch.isfinite(flat).all()) and bool((flat.diff(dim=-1) >= 0).all())

@@ -223,6 +223,24 @@ def test_masks_cover_moving_objects():
                        still.images[moving.masks.expand_as(still.images)])
 
 
+def test_object_scale_enlarges_objects_only():
+    kw = {"batch": 2, "frames": 3, "bits": None, "generator": 21, "moving_objects": 2, "height": 48, "width": 64}
+    base = synthetic_stack(**kw)
+    same = synthetic_stack(object_scale=1.0, **kw)
+    assert torch.equal(base.images, same.images) and torch.equal(base.masks, same.masks)  # default unchanged
+    big = synthetic_stack(object_scale=2.0, **kw)
+    still = synthetic_stack(**{**kw, "moving_objects": 0})
+    # the static scene and the exposures are the same; the objects' reference-frame area grows (about 4x, less
+    # where they leave the view or overlap)
+    assert torch.equal(big.exposure, base.exposure) and torch.equal(big.scale, base.scale)
+    occ_base = (base.radiance != still.radiance).any(dim=1).double().mean(dim=(1, 2))
+    occ_big = (big.radiance != still.radiance).any(dim=1).double().mean(dim=(1, 2))
+    assert bool((occ_big > 2.0 * occ_base).all()), (occ_base, occ_big)
+    assert float((~big.masks).double().mean()) > float((~base.masks).double().mean())
+    with pytest.raises(ConfigError, match="object_scale"):
+        synthetic_stack(object_scale=0.0, **kw)
+
+
 def test_masks_with_shifts_and_objects():
     shifts = torch.tensor([[[2, 1], [0, 0], [-3, -2]]])
     kw = dict(bits=None, generator=13, dtype=torch.float64, moving_objects=1, **SMALL)

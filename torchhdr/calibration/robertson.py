@@ -9,7 +9,9 @@ and the inverse response for fixed irradiances, the mean of the exposures that p
 
     g(m) = (1 / |Omega_m|) sum_{(i, j) in Omega_m} t_i E_j,  Omega_m = {(i, j): Z_ij = m}      (eq. 3.19)
 
-followed by the normalisation ``g(z_mid) = 1`` (``z_mid = L // 2``, OpenCV's convention). It starts from the
+followed by the normalisation ``g(z_mid) = 1`` (``z_mid = L // 2``, OpenCV's convention; a stack and channel
+that never produced the mid level is normalised at its observed levels nearest to the middle instead, see
+:func:`calibrate_robertson`; the direction of ``g`` does not depend on this gauge). It starts from the
 linear response ``g(z_i) = i / (L // 2)`` and stops after ``max_iter`` iterations or as soon as the change
 ``sum_{c, m} |g_new - g_old| / C`` falls below ``threshold`` (OpenCV's ``CalibrateRobertson`` criterion, evaluated
 per stack: a stack that has converged keeps its curve while the others go on).
@@ -36,7 +38,7 @@ from ..core.checks import (
     check_same_device,
     check_stack,
 )
-from ..core.errors import ConfigError, ShapeError, ValueRangeError
+from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..merge.weights import weights_hat
 from .debevec import finalize_log_response
@@ -105,13 +107,24 @@ def calibrate_robertson(
     ``(B, N, C, H, W), (B, N) -> (B, C, L)``: linear inverse response ``g`` at levels ``z_i = i / (L - 1)``,
     normalised to ``g(z_mid) = 1``, ``z_mid = (L // 2) / (L - 1)``. Every pixel is used (no sampling).
 
+    Normalisation when the mid level is missing: each stack and channel is calibrated on its own (one stack never
+    makes the batch fail). Where the mid level ``L // 2`` was never observed, ``g`` is normalised so that its
+    log-linear interpolation between the nearest observed levels ``lo < L // 2 < hi`` (levels some pixel produced
+    and of positive weight) equals 1 at the mid level, i.e. ``g(lo)^(1 - a) g(hi)^a = 1`` with
+    ``a = (L // 2 - lo) / (hi - lo)``; with observed levels on one side only, ``g`` is 1 at the nearest one. This
+    is exactly the interpolation with which ``finalize`` fills the gap, so the finalised curve still has
+    ``g(z_mid) = 1``. Since every iteration is linear in ``g`` followed by a scalar normalisation, the gauge only
+    scales the curve (and the early-stopping change); stacks that observe the mid level give exactly the result
+    they gave before. A stack and channel with no observed level of positive weight (e.g. only 0 and ``L - 1``)
+    carries no information about ``g`` and returns NaN for that channel.
+
     Iterates eq. 3.18 / 3.19 (see the module docstring) from the linear response, at most ``max_iter`` times.
     Early stopping (``threshold > 0``) reads the change back to the host once per iteration (one device sync per
-    iteration); ``threshold = 0`` runs exactly ``max_iter`` iterations with no sync. The setup (distinct tuples, a check that the
-    mid level was observed) also reads back to the host. The raw estimate is 0 at
-    levels no pixel produced, meaningless at the clipping levels of weight 0 (``g(L - 1)`` collects ``t_i E_j`` of
-    saturated observations and jumps far above the curve) and need not be monotone; with ``finalize`` (default)
-    those levels are filled (held from the nearest level that was estimated) and the curve is projected to a positive non-decreasing one by
+    iteration); ``threshold = 0`` runs exactly ``max_iter`` iterations with no sync. The setup (distinct tuples) also
+    reads back to the host. The raw estimate is 0 at levels no pixel produced, meaningless at the clipping levels of
+    weight 0 (``g(L - 1)`` collects ``t_i E_j`` of saturated observations and jumps far above the curve) and need not
+    be monotone; with ``finalize`` (default) those levels are filled (log-linear interpolation inside, held from the
+    nearest estimated level at the ends) and the curve is projected to a positive non-decreasing one by
     :func:`~torchhdr.calibration.debevec.finalize_log_response`. ``finalize=False`` returns the raw estimate, as
     OpenCV does: ``cv2.createCalibrateRobertson()`` = ``max_iter=30, threshold=0.01, weights="gaussian",
     finalize=False`` (preset ``robertson_opencv``; OpenCV's channels are BGR).
@@ -132,8 +145,7 @@ def calibrate_robertson(
     Raises:
         ShapeError: ``images`` not ``(B, N, C, H, W)`` or ``N < 2``.
         DTypeError: non-float images.
-        ValueRangeError: images outside [0, 1] or not finite; the mid level ``L // 2`` never observed in a stack
-            and channel (``g`` cannot be normalised there).
+        ValueRangeError: images outside [0, 1] or not finite.
         ExposureError: exposure missing, of the wrong shape, not positive or not distinct.
         DeviceError: images and exposure on different devices.
         ConfigError: bad keyword argument.
@@ -182,12 +194,7 @@ def calibrate_robertson(
     inv_card = torch.where(seen, 1.0 / torch.where(seen, card, torch.ones_like(card)), torch.zeros_like(card))
     mid = n_lev // 2
     seen_bc = seen.reshape(b, c, n_lev)
-    if not bool(seen_bc[..., mid].all()):
-        missing = (~seen_bc[..., mid]).nonzero().tolist()
-        raise ValueRangeError(
-            f"images: expected every stack and channel to contain the mid level {mid} of {n_lev} (g is normalised "
-            f"to 1 there), got none in (stack, channel) {missing}"
-        )
+    lo, hi, frac, informative = _mid_gauge(seen_bc & (wl > 0), mid)  # (B, C, 1) x 3, (B, C)
     # Both half-steps are linear in g, so one iteration is g <- normalise(diag(1 / |Omega|) S diag(w) g) with the
     # block-diagonal, symmetric (B*C, L, L) operator  S = sum_u (count_u / den_u) a_u a_u^T,
     # a_u = sum_i t_i e_{z_ui}  (then (S diag(w) g)(m) = sum_{u, i: z_ui = m} count_u t_i E_u numerator of eq. 3.19).
@@ -213,7 +220,7 @@ def calibrate_robertson(
     active = torch.ones(b, dtype=torch.bool, device=dev)
     for _ in range(max_iter):
         g_new = (kern @ g.unsqueeze(-1)).squeeze(-1)  # eq. 3.18 then 3.19 (0 at unobserved levels)
-        g_new = g_new / g_new[..., mid : mid + 1]
+        g_new = g_new / _gauge_value(g_new, lo, hi, frac)
         diff = (g_new - g).abs().sum(dim=(1, 2)) / c  # (B,)
         g = torch.where(active.reshape(b, 1, 1), g_new, g)
         if threshold > 0:
@@ -227,7 +234,39 @@ def calibrate_robertson(
         constrained = seen_bc & (g > 0) & (wl > 0)
         log_g = torch.where(constrained, g.clamp_min(torch.finfo(f64).tiny).log(), torch.zeros_like(g))
         g = finalize_log_response(log_g, constrained=constrained)
+    g = torch.where(informative.unsqueeze(-1), g, torch.full_like(g, float("nan")))
     return g.to(images.dtype)
+
+
+def _mid_gauge(observed: torch.Tensor, mid: int):
+    """Levels and weight of the normalisation of each ``(B, C)`` curve (see :func:`calibrate_robertson`).
+
+    ``observed``: ``(B, C, L)`` bool. Returns ``lo, hi`` (``(B, C, 1)`` long): the nearest observed levels at or below
+    / at or above ``mid`` (both equal to the nearest observed level when one side has none, both ``mid`` when no
+    level is observed), ``frac`` (``(B, C, 1)`` float64): interpolation weight of ``hi`` (0 when ``lo == hi``), and
+    ``informative`` (``(B, C)`` bool): some level observed.
+    """
+    n_lev = observed.shape[-1]
+    lev = torch.arange(n_lev, device=observed.device).expand_as(observed)
+    below = torch.where(observed & (lev <= mid), lev, torch.full_like(lev, -1)).amax(dim=-1, keepdim=True)
+    above = torch.where(observed & (lev >= mid), lev, torch.full_like(lev, n_lev)).amin(dim=-1, keepdim=True)
+    has_b, has_a = below >= 0, above < n_lev
+    mid_t = torch.full_like(below, mid)
+    lo = torch.where(has_b, below, torch.where(has_a, above, mid_t))
+    hi = torch.where(has_a, above, torch.where(has_b, below, mid_t))
+    span = (hi - lo).clamp_min(1).to(torch.float64)
+    frac = torch.where(hi > lo, (mid - lo).to(torch.float64) / span, torch.zeros_like(span))
+    return lo, hi, frac, observed.any(dim=-1)
+
+
+def _gauge_value(g: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
+    """``g(lo)^(1 - frac) g(hi)^frac`` per curve, ``(B, C, 1)``; exactly ``g(lo)`` where ``lo == hi``; 1 where it
+    vanishes (uninformative curves, set to NaN at the end)."""
+    g_lo, g_hi = torch.gather(g, -1, lo), torch.gather(g, -1, hi)
+    tiny = torch.finfo(g.dtype).tiny
+    geo = torch.exp(torch.lerp(g_lo.clamp_min(tiny).log(), g_hi.clamp_min(tiny).log(), frac))
+    val = torch.where(lo == hi, g_lo, geo)
+    return torch.where(val > 0, val, torch.ones_like(val))
 
 
 def _distinct_tuples(tup: torch.Tensor, n_lev: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

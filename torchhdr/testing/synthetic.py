@@ -182,12 +182,13 @@ def _scene_params(g: torch.Generator, batch: int, channels: int) -> dict[str, to
     return prm
 
 
-def _object_params(g: torch.Generator, batch: int, count: int, channels: int) -> dict[str, torch.Tensor]:
+def _object_params(g: torch.Generator, batch: int, count: int, channels: int,
+                   size_scale: float = 1.0) -> dict[str, torch.Tensor]:
     prm: dict[str, torch.Tensor] = {}
     prm["disc"] = _rand(g, batch, count) < 0.5
     prm["cx"] = 0.2 + 0.6 * _rand(g, batch, count)
     prm["cy"] = 0.2 + 0.6 * _rand(g, batch, count)
-    prm["half"] = 0.08 + 0.07 * _rand(g, batch, count)
+    prm["half"] = (0.08 + 0.07 * _rand(g, batch, count)) * size_scale
     prm["aspect"] = 0.6 + 0.8 * _rand(g, batch, count)
     ang = _rand(g, batch, count) * 2 * math.pi
     speed = 0.05 + 0.04 * _rand(g, batch, count)  # fraction of min(H, W) per frame
@@ -268,6 +269,7 @@ def synthetic_stack(
     clip: bool = True,
     shifts: torch.Tensor | Sequence | None = None,
     moving_objects: int = 0,
+    object_scale: float = 1.0,
     reference: int | None = None,
     levels: int = 256,
     scale: float | None = None,
@@ -334,6 +336,9 @@ def synthetic_stack(
         clip: clip the noisy sensor signal at saturation (1). See the model above.
         shifts: None (all zero) or ``(B, N, 2)`` / ``(N, 2)`` integers ``(dx, dy)``; see the convention above.
         moving_objects: number of moving textured rectangles / discs (>= 0).
+        object_scale: size factor of the moving objects (> 0; 1 = default sizes, half-widths 8-15% of
+            ``min(H, W)``); it scales only their size (same random draws, positions and motion), so e.g. 2 gives
+            objects covering about four times the area, for protocols that need large motion.
         reference: reference frame index (default ``N // 2``; negative counts from the end).
         levels: L of the returned inverse-response LUT (>= 2).
         scale: the model's scale factor (> 0); None = automatic as described.
@@ -372,6 +377,7 @@ def synthetic_stack(
     channels = check_int(channels, "channels", minimum=1)
     stops = check_positive(stops, "stops")
     moving_objects = check_int(moving_objects, "moving_objects", minimum=0)
+    object_scale = check_positive(object_scale, "object_scale")
     levels = check_int(levels, "levels", minimum=2)
     if bits is not None:
         bits = check_int(bits, "bits", minimum=1, maximum=24)
@@ -445,7 +451,8 @@ def synthetic_stack(
             u_frames = _scene_u(prm, xs, ys, height, width)  # (B, N, C, H, W)
         masks = torch.ones(batch, n_frames, 1, height, width, dtype=torch.bool, device=cdev)
         if moving_objects:
-            oprm = {k: v.to(cdev) for k, v in _object_params(g, batch, moving_objects, channels).items()}
+            oprm = {k: v.to(cdev) for k, v in _object_params(g, batch, moving_objects, channels,
+                                                                           object_scale).items()}
             occ, u_obj = _objects(oprm, xs, ys, steps, height, width)  # frame positions, frame coords
             # reference-frame object positions seen at each frame's scene coordinates (for the masks)
             occ_refpos, _ = _objects(oprm, xs, ys, torch.zeros_like(steps), height, width)

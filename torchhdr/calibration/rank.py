@@ -365,11 +365,11 @@ def calibrate_lee(
     *,
     group_size: int | None = 2,
     degree: int = 6,
-    samples: int = 1000,
+    samples: int = 4000,
     iterations: int = 50,
     monotonicity: float = 1.0,
     min_rows: int = 20,
-    low: float = 0.02,
+    low: float = 0.05,
     high: float = 0.98,
     outlier_rounds: int = 1,
     levels: int = 256,
@@ -383,7 +383,9 @@ def calibrate_lee(
     sample pixels inside ``[low, high]`` in every column); :func:`solve_rank` on them, ``outlier_rounds`` rounds of
     outlier rejection (rows far from the rank-one fit) and re-solving; the exponential ambiguity resolved from the
     known exposure ratios (:func:`resolve_ambiguity`, seed 001 eq. 7); the curve sampled, made non-decreasing and
-    normalised.
+    normalised. Defaults (4000 samples, ``low = 0.05``) were chosen on the static protocol: at noise 0.01 on the
+    real-HDR distribution, 1000 samples and ``low = 0.02`` gave a median of 0.0097 (41 curves), 4000 and 0.05 gave
+    0.0053; dark values near the noise floor are the least linear part of the data.
 
     Which matrices: ``group_size=None`` is Lee et al.'s single matrix, the largest run of ``m`` consecutive
     exposures that still has ``min_rows`` valid rows (the start with most rows). The default ``group_size=2`` uses
@@ -399,7 +401,7 @@ def calibrate_lee(
         exposure: exposure times ``(B, N)`` (relative values allowed), positive and distinct per stack.
         group_size: frames per observation matrix (>= 2; every consecutive run), or None (Lee's single matrix).
         degree: polynomial degree ``n >= 2``.
-        samples: requested number of grid samples.
+        samples: requested number of grid samples (at most ``H * W`` are taken).
         iterations: Levenberg-Marquardt iterations per solve.
         monotonicity: weight of the negative-slope penalty.
         min_rows: fewest valid rows an observation matrix may have (>= 2).
@@ -437,7 +439,9 @@ def calibrate_lee(
     if b * c == 0:
         return images.new_zeros(b, c, levels)
     t, order = _sorted_stack(images, exposure)
-    z = gather_samples(images, sample_grid(images, samples=samples)).to(_F64)  # (B, P, N, C)
+    h, w = images.shape[-2:]
+    grid = min(samples, h * w)  # a grid never denser than the image
+    z = gather_samples(images, sample_grid(images, samples=grid)).to(_F64)  # (B, P, N, C)
     z = torch.gather(z, 2, order.reshape(b, 1, n, 1).expand_as(z))
     z = z.permute(0, 3, 1, 2).reshape(b * c, z.shape[1], n)  # (R, P, N)
     log_t = t.log().repeat_interleave(c, dim=0)  # (R, N)
@@ -519,11 +523,11 @@ class CalibrateLee(HDROp):
         *,
         group_size: int | None = 2,
         degree: int = 6,
-        samples: int = 1000,
+        samples: int = 4000,
         iterations: int = 50,
         monotonicity: float = 1.0,
         min_rows: int = 20,
-        low: float = 0.02,
+        low: float = 0.05,
         high: float = 0.98,
         outlier_rounds: int = 1,
         levels: int = 256,

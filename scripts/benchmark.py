@@ -18,6 +18,20 @@ seconds is timed once and marked "single run"):
   vs OpenCV ``TonemapReinhard`` (Reinhard & Devlin 2005 photoreceptor operator, gamma 2.2) vs colour-hdri
   ``tonemapping_operator_Reinhard2004`` (Reinhard & Devlin, linear output) -- different operator variants of similar
   cost (one pass of per-pixel arithmetic plus global statistics), noted in the table.
+* ``tonemap_drago``: torchhdr ``tonemap_drago2003`` with the ``drago_opencv`` preset (configs/ops/tonemap/
+  drago_opencv.yaml: the same algorithm, same output) vs OpenCV ``createTonemapDrago()`` (gamma 1, saturation 1,
+  bias 0.85) on the float32 radiance; colour-hdri has no Drago operator.
+* ``align_mtb`` / ``align_row_column``: torchhdr ``align_mtb`` (robust default) / ``align_row_column`` on frames
+  translated by known shifts (``SHAKE``) vs OpenCV ``AlignMTB`` (its defaults) on the same frames: grey conversion
+  plus ``calculateShift`` of every frame against the middle one; quality = fraction of shifts recovered exactly.
+* ``fuse_mertens``: torchhdr ``fuse_mertens`` with the ``opencv`` preset (configs/ops/fusion/opencv.yaml) vs OpenCV
+  ``createMergeMertens().process`` (its defaults: contrast 1, saturation 1, exposure 0) on the same 8-bit frames;
+  colour-hdri has no exposure fusion. The row also reports each library's peak extra memory (RSS sampled every
+  millisecond during one extra call, above the RSS before it).
+* ``patchmatch``: torchhdr ``patchmatch_search`` (7x7 patches, exact SSD, 2 iterations, seeded) from a crop of the
+  middle frame (at most 512x512) to the same frame shifted by ``PM_SHIFT``; reported as seconds per PatchMatch
+  iteration per megapixel (absolute: OpenCV and colour-hdri have no PatchMatch), quality = fraction of pixels at the
+  true offset.
 * ``batch``: calibrate + merge + tonemap for B=1 and B=4 stacks; the target is time(B=4) / time(B=1) <= 3. The
   baselines have no batch axis: they process the stacks one after the other.
 
@@ -105,7 +119,8 @@ STOP_SPACING = 2.0  # stops between consecutive frames
 SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
-ALL_OPS = ("calibrate_merge", "merge", "tonemap", "robertson", "imf", "batch")
+ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf", "align_mtb", "align_row_column",
+           "fuse_mertens", "patchmatch", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -204,14 +219,51 @@ def _torch_op(name: str):
     import importlib
 
     area = {"calibrate_debevec": "calibration", "calibrate_robertson": "calibration", "merge_debevec": "merge",
-            "tonemap_reinhard2002": "tonemap", "imf_histogram": "imf"}[name]
+            "tonemap_reinhard2002": "tonemap", "tonemap_drago2003": "tonemap", "imf_histogram": "imf",
+            "align_mtb": "align",
+            "align_row_column": "align", "fuse_mertens": "fusion", "patchmatch_search": "patchmatch"}[name]
     return getattr(importlib.import_module(f"torchhdr.{area}"), name)
+
+
+#: camera shake (dx, dy) of the align rows' frames, the middle frame being the reference (0, 0)
+SHAKE = ((7, -5), (-4, 9), (11, 3), (-9, -6), (5, 12), (-13, 2))
+
+
+def shake_shifts(frames: int) -> np.ndarray:
+    """(N, 2) integer shifts of the align rows: frame n sees the scene at p + shift_n (the middle frame: 0)."""
+    ref = frames // 2
+    out = np.zeros((frames, 2), dtype=np.int64)
+    others = [i for i in range(frames) if i != ref]
+    for k, i in enumerate(others):
+        out[i] = SHAKE[k % len(SHAKE)]
+    return out
+
+
+def shaken_scene(s: Scene) -> tuple[torch.Tensor, list[list[np.ndarray]], np.ndarray]:
+    """The scene's frames translated by :func:`shake_shifts` (``np.roll``: content wraps around at the borders,
+    which the aligners must tolerate) in torch and OpenCV form, plus the shifts."""
+    sh = shake_shifts(s.frames)
+    t = s.t_images.clone()
+    cv = [list(st) for st in s.cv_stacks]
+    for n, (dx, dy) in enumerate(sh.tolist()):
+        t[:, n] = torch.roll(s.t_images[:, n], shifts=(-dy, -dx), dims=(-2, -1))
+        for b in range(s.batch):
+            cv[b][n] = np.ascontiguousarray(np.roll(s.cv_stacks[b][n], shift=(-dy, -dx), axis=(0, 1)))
+    return t.contiguous(), cv, sh
 
 
 def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, Any]:
     """For each library: ``(setup, call)`` or a string saying why it is not available."""
     calls: dict[str, Any] = {}
     nothing = lambda: None  # noqa: E731
+    if op in ("align_mtb", "align_row_column"):
+        return _align_calls(op, s)
+    if op == "fuse_mertens":
+        return _fusion_calls(s)
+    if op == "tonemap_drago":
+        return _drago_calls(s)
+    if op == "patchmatch":
+        return _patchmatch_calls(s)
 
     # ---- torchhdr
     needs = {"calibrate_merge": ("calibrate_debevec", "merge_debevec"), "merge": ("merge_debevec",),
@@ -353,6 +405,172 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
     return calls
 
 
+def _align_calls(op: str, s: Scene) -> dict[str, Any]:
+    """align_mtb / align_row_column: torchhdr on the shaken float stack vs cv2.AlignMTB on the same frames (uint8
+    BGR): grey conversion as AlignMTB.process does it, then calculateShift of every frame against the middle one
+    (the Python binding of process needs pre-allocated outputs; the final shiftMat copies are not timed)."""
+    nothing = lambda: None  # noqa: E731
+    calls: dict[str, Any] = {}
+    imgs, cv_stacks, _ = shaken_scene(s)
+    try:
+        fn = _torch_op(op)
+    except Exception as exc:
+        calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
+    else:
+        def t_align(_):
+            with torch.inference_mode():
+                return fn(imgs)
+
+        calls["torchhdr"] = (nothing, t_align)
+    if cv2 is None:
+        calls["opencv"] = "unavailable: cv2 not installed"
+    else:
+        mtb = cv2.createAlignMTB()  # max_bits 6, exclude_range 4, cut true
+
+        def c_align(_):
+            out = []
+            for frames in cv_stacks:
+                grey = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
+                p = len(grey) // 2
+                out.append([[0, 0] if i == p else list(mtb.calculateShift(grey[p], g)) for i, g in enumerate(grey)])
+            return out
+
+        calls["opencv"] = (nothing, c_align)
+    calls["colour_hdri"] = "unavailable: colour-hdri has no alignment"
+    return calls
+
+
+def _fusion_calls(s: Scene) -> dict[str, Any]:
+    """fuse_mertens: torchhdr with the ``opencv`` preset vs cv2.MergeMertens (defaults) on the same 8-bit frames."""
+    import yaml
+
+    nothing = lambda: None  # noqa: E731
+    calls: dict[str, Any] = {}
+    try:
+        fn = _torch_op("fuse_mertens")
+        preset = yaml.safe_load((REPO / "torchhdr" / "configs" / "ops" / "fusion" / "opencv.yaml").read_text())["args"]
+    except Exception as exc:
+        calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
+    else:
+        def t_fuse(_):
+            with torch.inference_mode():
+                return fn(s.t_images, **preset)
+
+        calls["torchhdr"] = (nothing, t_fuse)
+    if cv2 is None:
+        calls["opencv"] = "unavailable: cv2 not installed"
+    else:
+        mm = cv2.createMergeMertens()  # contrast 1, saturation 1, exposure 0
+
+        def c_fuse(_):
+            return [mm.process(frames) for frames in s.cv_stacks]
+
+        calls["opencv"] = (nothing, c_fuse)
+    calls["colour_hdri"] = "unavailable: colour-hdri has no exposure fusion"
+    return calls
+
+
+#: patchmatch row: true translation (dx, dy) of the target, iterations timed, largest crop side
+PM_SHIFT = (5, 3)
+PM_ITERATIONS = 2
+PM_MAX_SIDE = 512
+
+
+def patchmatch_pair(s: Scene) -> tuple[torch.Tensor, torch.Tensor]:
+    """(target, source) of the patchmatch row: the middle frame of stack 0 cropped (at most PM_MAX_SIDE square)
+    and the same frame cropped PM_SHIFT further, so that target(p) = source(p + PM_SHIFT)."""
+    dx, dy = PM_SHIFT
+    frame = s.t_images[:1, s.frames // 2]
+    h, w = min(frame.shape[-2] - dy, PM_MAX_SIDE), min(frame.shape[-1] - dx, PM_MAX_SIDE)
+    return frame[..., dy : dy + h, dx : dx + w].contiguous(), frame[..., :h, :w].contiguous()
+
+
+def _patchmatch_calls(s: Scene) -> dict[str, Any]:
+    """patchmatch: torchhdr ``patchmatch_search`` (7x7 patches, exact SSD, PM_ITERATIONS iterations, seeded) on a
+    translated pair; the row reports seconds per iteration per megapixel. No baseline has PatchMatch."""
+    nothing = lambda: None  # noqa: E731
+    calls: dict[str, Any] = {}
+    tgt, src = patchmatch_pair(s)
+    try:
+        fn = _torch_op("patchmatch_search")
+    except Exception as exc:
+        calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
+    else:
+        def t_pm(_):
+            with torch.inference_mode():
+                return fn(tgt, src, patch_size=7, iterations=PM_ITERATIONS, generator=torch.Generator().manual_seed(0))
+
+        calls["torchhdr"] = (nothing, t_pm)
+    calls["opencv"] = "unavailable: OpenCV has no PatchMatch"
+    calls["colour_hdri"] = "unavailable: colour-hdri has no PatchMatch"
+    return calls
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def peak_extra_mb(setup: Callable[[], Any], call: Callable[[Any], Any]) -> float | None:
+    """Peak resident memory above the level before the call (MB), sampled every millisecond during one call."""
+    import threading
+
+    try:
+        gc.collect()
+        arg = setup()
+        base = _rss_mb()
+        peak = [base]
+        done = threading.Event()
+
+        def sample():
+            while not done.is_set():
+                peak[0] = max(peak[0], _rss_mb())
+                time.sleep(0.001)
+
+        th = threading.Thread(target=sample, daemon=True)
+        th.start()
+        out = call(arg)
+        peak[0] = max(peak[0], _rss_mb())
+        done.set()
+        th.join()
+        del out, arg
+        return peak[0] - base
+    except OSError:  # no /proc (not Linux)
+        return None
+
+
+def _drago_calls(s: Scene) -> dict[str, Any]:
+    """tonemap_drago: torchhdr ``tonemap_drago2003`` with the ``drago_opencv`` preset vs cv2.createTonemapDrago()
+    (its defaults) on the same radiance (float32 RGB tensors / float32 BGR arrays)."""
+    nothing = lambda: None  # noqa: E731
+    calls: dict[str, Any] = {}
+    try:
+        fn = _torch_op("tonemap_drago2003")
+        import yaml
+
+        preset = yaml.safe_load((REPO / "torchhdr" / "configs" / "ops" / "tonemap" / "drago_opencv.yaml").read_text())
+        kw = dict(preset["args"])
+    except Exception as exc:
+        calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
+    else:
+        def t_drago(_):
+            with torch.inference_mode():
+                return fn(s.t_radiance, **kw)
+
+        calls["torchhdr"] = (nothing, t_drago)
+    if cv2 is None:
+        calls["opencv"] = "unavailable: cv2 not installed"
+    else:
+        tm = cv2.createTonemapDrago()  # gamma 1.0, saturation 1.0, bias 0.85
+
+        def c_drago(_):
+            return [tm.process(hdr) for hdr in s.cv_radiance]
+
+        calls["opencv"] = (nothing, c_drago)
+    calls["colour_hdri"] = "unavailable: colour-hdri has no Drago operator"
+    return calls
+
+
 # --------------------------------------------------------------------------------------------------------------
 # timing and quality
 
@@ -421,6 +639,20 @@ def _lut_rmse(s: Scene, lut: np.ndarray) -> float:
 
 
 def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
+    if op in ("align_mtb", "align_row_column"):  # fraction of non-reference frames whose shift is exact
+        est = out.detach().cpu().numpy() if lib == "torchhdr" else np.asarray(out)
+        true = shake_shifts(s.frames)
+        others = [i for i in range(s.frames) if i != s.frames // 2]
+        return {"exact_fraction": float((est[:, others] == true[others]).all(axis=-1).mean())}
+    if op == "patchmatch":  # fraction of pixels (whose true match exists) at the true offset
+        off = out[0].detach().cpu()
+        dx, dy = PM_SHIFT
+        h, w = off.shape[-2:]
+        x, y = torch.arange(w), torch.arange(h)
+        v = ((y + dy >= 3) & (y + dy <= h - 4))[:, None] & ((x + dx >= 3) & (x + dx <= w - 4))[None, :]
+        ok = (off[0, 0] == dx) & (off[0, 1] == dy)
+        return {"exact_fraction": float(ok[v].double().mean()), "megapixels": h * w / 1e6,
+                "iterations": PM_ITERATIONS}
     if op == "imf":  # (B, N, C, L) maps: monotone, the reference's is the identity
         lut = out.detach().to("cpu", torch.float64)
         return {"monotone": float(bool((lut[..., 1:] >= lut[..., :-1]).all())), "finite_fraction": 1.0}
@@ -452,10 +684,18 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
         return "ratio_opencv", 1.0
     if op == "tonemap":
         return "ratio_opencv", 1.0
+    if op == "tonemap_drago":
+        return "ratio_opencv", 1.0  # issue 5
     if op == "imf" and size == "4000x3000":
         return "ms", 1000.0  # issue 3 (absolute: no baseline has IMFs)
     if op == "robertson" and size == "1024x768":
         return "ratio_opencv", 0.5  # issue 3
+    if op == "align_mtb" and size == "4000x3000":
+        return "ratio_opencv", 1.0  # issue 4
+    if op == "align_row_column" and size == "4000x3000":
+        return "ratio_opencv", 0.2  # issue 4 (vs cv2.AlignMTB)
+    if op == "fuse_mertens":
+        return "ratio_opencv", 0.8  # issue 5, at 1024x768 and 4000x3000 (N = 3)
     if op.startswith("batch B=") and op != "batch B=1":
         return "scaling_vs_B1", 3.0  # the brief's target for B=4; kept for other --batch values
     return None
@@ -465,9 +705,15 @@ NOTES = {
     "calibrate_merge": "ours/cv2: 70 grid samples; colour-hdri: Grossberg2003 1000 histogram samples",
     "merge": "same true inverse response given to all",
     "tonemap": "ours Reinhard2002 global+sRGB; cv2 Reinhard-Devlin gamma 2.2; colour Reinhard2004 linear",
+    "tonemap_drago": "tonemap_drago2003 preset drago_opencv vs cv2.createTonemapDrago() (same algorithm)",
     "robertson": "Robertson 2003 calibration, defaults of both (30 iterations, threshold 0.01)",
     "imf": "imf_histogram, 256 levels, N = --frames (issue 3's target: < 1 s at 4000x3000, N = 5: use --frames 5)",
     "batch": "calibrate+merge+tonemap; baselines loop over the stacks",
+    "align_mtb": "align_mtb (robust default) vs cv2.AlignMTB grey + calculateShift, shaken frames",
+    "align_row_column": "align_row_column (Guthier) vs cv2.AlignMTB grey + calculateShift, shaken frames",
+    "fuse_mertens": "fuse_mertens preset opencv vs cv2.MergeMertens defaults; peak extra memory in the JSON",
+    "patchmatch": f"patchmatch_search 7x7 exact SSD, {PM_ITERATIONS} iterations, target = source shifted {PM_SHIFT}, "
+                  f"crop <= {PM_MAX_SIDE}px; s_per_iteration_per_mp in the row (no baseline has PatchMatch)",
 }
 
 
@@ -590,6 +836,10 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
         setup, call = c
         try:
             res, out = time_call(setup, call, repeats=args.repeats, single_run_above=args.single_run_above)
+            if op_kind == "fuse_mertens":  # issue 5 has a memory target: one extra, untimed call
+                del out
+                res["peak_extra_mb"] = peak_extra_mb(setup, call)
+                out = call(setup())
             try:
                 res["quality"] = quality(op_kind, lib, s, out)
             except Exception as exc:  # quality is informative only
@@ -602,6 +852,10 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
         row[lib] = res
         gc.collect()
     ours = row["torchhdr"].get("ms")
+    if op_kind == "patchmatch" and ours and isinstance(row["torchhdr"].get("quality"), dict):
+        q = row["torchhdr"]["quality"]
+        if "megapixels" in q:
+            row["s_per_iteration_per_mp"] = ours / 1e3 / q["iterations"] / q["megapixels"]
     for lib, key in (("opencv", "ratio_opencv"), ("colour_hdri", "ratio_colour")):
         theirs = row[lib].get("ms")
         row[key] = ours / theirs if ours and theirs else None
@@ -686,6 +940,10 @@ def print_table(rows: list[dict[str, Any]]) -> None:
           " ~0.01-0.05; >= 1 means other processes held the cores and the row's timings include waiting for them).")
     for op, note in NOTES.items():
         print(f"  {op}: {note}")
+    for r in rows:
+        if r.get("s_per_iteration_per_mp") is not None:
+            print(f"  patchmatch {r['size']}: {r['s_per_iteration_per_mp']:.2f} s per iteration per megapixel "
+                  f"(exact fraction {r['torchhdr']['quality']['exact_fraction']:.4f})")
     errors = [(r["op"], r["size"], lib, r[lib]["error"]) for r in rows for lib in LIBS if r[lib].get("error")]
     for op, size, lib, err in errors:
         print(f"  ERROR {op} {size} {lib}: {err}")

@@ -15,6 +15,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "benchmark.py"
@@ -99,7 +100,8 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
 
     rows = data["rows"]
     sizes = data["args"]["sizes"]
-    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "robertson", "imf") for size in sizes}
+    expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf",
+                                      "align_mtb", "align_row_column", "fuse_mertens", "patchmatch") for size in sizes}
     expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
                                                             data["args"]["batch_size"])}
     assert {(r["op"], r["size"]) for r in rows} == expected
@@ -112,11 +114,34 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
             if r["op"] == "imf" and lib != "torchhdr":  # no baseline has intensity mapping functions
                 assert res["ms"] is None and "no intensity mapping" in res["error"]
                 continue
+            if r["op"].startswith("align_") and lib == "colour_hdri":  # colour-hdri has no alignment
+                assert res["ms"] is None and "no alignment" in res["error"]
+                continue
+            if r["op"] == "patchmatch" and lib != "torchhdr":  # no baseline has PatchMatch
+                assert res["ms"] is None and "no PatchMatch" in res["error"]
+                continue
+            if r["op"] == "tonemap_drago" and lib == "colour_hdri":  # colour-hdri has no Drago operator
+                assert res["ms"] is None and "no Drago" in res["error"]
+                continue
+            if r["op"] == "tonemap_drago" and lib == "torchhdr":  # same algorithm as cv2 (preset drago_opencv)
+                assert abs(res["quality"]["output_mean"] - r["opencv"]["quality"]["output_mean"]) < 1e-4
+            if r["op"] == "fuse_mertens" and lib == "colour_hdri":  # colour-hdri has no exposure fusion
+                assert res["ms"] is None and "no exposure fusion" in res["error"]
+                continue
+            if r["op"] == "fuse_mertens":  # memory measured; the same image as cv2.MergeMertens (preset opencv)
+                assert res["peak_extra_mb"] is not None and res["peak_extra_mb"] >= 0
+                assert abs(res["quality"]["output_mean"] - r["opencv"]["quality"]["output_mean"]) < 1e-4
             assert res.get("error") is None, (r["op"], lib, res.get("error"))
             assert isinstance(res["ms"], float) and res["ms"] > 0, (r["op"], lib, res)
             assert all(t > 0 for t in res["runs_ms"])
             if r["op"] == "imf":
                 assert res["quality"]["monotone"] == 1.0
+            elif r["op"] == "patchmatch":  # the known translation was found; the per-iteration time was derived
+                assert res["quality"]["exact_fraction"] >= 0.95, res["quality"]
+                assert math.isclose(r["s_per_iteration_per_mp"], res["ms"] / 1e3 / res["quality"]["iterations"]
+                                    / res["quality"]["megapixels"], rel_tol=1e-9)
+            elif r["op"].startswith("align_"):  # the known shake of the frames was recovered
+                assert res["quality"]["exact_fraction"] == 1.0, (r["op"], lib, res["quality"])
             elif r["op"] == "robertson":  # a curve was scored (the quick scene is too small to judge accuracy)
                 assert math.isfinite(res["quality"]["inverse_crf_rmse"]), (lib, res["quality"])
             else:
@@ -138,3 +163,14 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
     b4 = next(r for r in rows if r["op"].startswith("batch B=") and r["op"] != "batch B=1")
     b1 = next(r for r in rows if r["op"] == "batch B=1")
     assert math.isclose(b4["scaling_vs_B1"], b4["torchhdr"]["ms"] / b1["torchhdr"]["ms"], rel_tol=1e-9)
+
+
+def test_align_rows_shake_the_frames_by_known_shifts(bench):
+    s = bench.build_scene(40, 24, batch=1, frames=5, seed=3)
+    imgs, cv_stacks, sh = bench.shaken_scene(s)
+    assert sh.shape == (5, 2) and (sh[2] == 0).all() and (sh[[0, 1, 3, 4]] != 0).any(axis=1).all()
+    for n, (dx, dy) in enumerate(sh.tolist()):
+        # frame n sees the scene at p + shift: rolling back by the shift restores the original frame
+        back = torch.roll(imgs[:, n], shifts=(dy, dx), dims=(-2, -1))
+        assert torch.equal(back, s.t_images[:, n])
+        assert np.array_equal(np.roll(cv_stacks[0][n], shift=(dy, dx), axis=(0, 1)), s.cv_stacks[0][n])

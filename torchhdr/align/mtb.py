@@ -30,6 +30,10 @@ Two methods:
   shifts are summed along the chain, each frame's total searched within ``max_shift`` of zero. Measured with
   ``tests/align/measure_targets.py``: exact shifts for >= 99% of frames at 512x384 and >= 95% at 160x120 under
   +-32 px shake (OpenCV's algorithm: about 30% at 160x120).
+
+Speed (CPU): the input value check (finite, in [0, 1]) and the grey conversion share one read of the float stack
+(blocks of about 512 KB, :func:`_checked_grey`); the exclusion bitmap is one wrapping uint8 subtraction and one
+comparison, ``(g - lo) mod 256 > hi - lo``.
 """
 
 from __future__ import annotations
@@ -39,7 +43,15 @@ import sys
 
 import torch
 
-from ..core.checks import check_choice, check_int, check_positive, check_stack
+from ..core.checks import (
+    check_choice,
+    check_float,
+    check_int,
+    check_ndim,
+    check_positive,
+    check_stack,
+    value_checks_enabled,
+)
 from ..core.errors import ConfigError
 from ..core.registry import HDROp, register_op
 
@@ -89,9 +101,46 @@ def mtb_grey(images: torch.Tensor, *, method: str = "robust") -> torch.Tensor:
         >>> mtb_grey(x).item(), mtb_grey(x, method="opencv").item()
         (76, 29)
     """
-    check_stack(images)
     check_choice(method, "method", MTB_METHODS)
-    return _grey(images, method)
+    return _checked_grey(images, method)
+
+
+#: CPU: the input value check and the grey conversion run together on blocks of about this many bytes (cache)
+_CHUNK_BYTES = 1 << 19
+
+
+def _checked_grey(images: torch.Tensor, method: str) -> torch.Tensor:
+    """:func:`~torchhdr.core.checks.check_stack` and :func:`_grey` in one pass over the input.
+
+    On CPU, a contiguous stack is read in blocks of rows: each block's ``aminmax`` (the value check: finite, in
+    [0, 1]) and its grey conversion run while the block is in cache, so the float input is read from memory once
+    instead of twice. The check is the same as ``check_stack`` (min / max of every value; NaN propagates); on
+    failure ``check_stack`` runs to raise its detailed error. Elsewhere: ``check_stack`` then :func:`_grey`.
+    """
+    check_float(images, "images")
+    check_ndim(images, 5, "images", "(B, N, C, H, W)")
+    b, n, c, h, w = images.shape
+    row_bytes = b * n * c * w * images.element_size()
+    if (images.device.type != "cpu" or not value_checks_enabled() or not images.is_contiguous()
+            or n < 1 or row_bytes * h < 8 * _CHUNK_BYTES):
+        check_stack(images)
+        return _grey(images, method)
+    frames = images.reshape(b * n, c, h * w)  # each channel plane of each frame is contiguous
+    size = max(w, (_CHUNK_BYTES // (c * images.element_size())) // w * w)  # whole rows per block
+    out = torch.empty(b * n, h * w, dtype=torch.uint8)
+    lows, highs = [], []
+    for m in range(b * n):
+        for y in range(0, h * w, size):
+            block = frames[m, :, y : y + size]  # (C, L): C contiguous runs
+            for ch in range(c):  # contiguous scans: aminmax of a strided block is several times slower
+                lo, hi = torch.aminmax(block[ch])
+                lows.append(lo)
+                highs.append(hi)
+            out[m, y : y + size] = _grey(block.unsqueeze(0).unsqueeze(0).unsqueeze(-2), method).reshape(-1)
+    lo, hi = torch.stack(lows).min().item(), torch.stack(highs).max().item()  # NaN propagates
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo >= 0.0 and hi <= 1.0):
+        check_stack(images)  # raises the detailed ValueRangeError
+    return out.reshape(b, n, h, w)
 
 
 def _grey(images: torch.Tensor, method: str) -> torch.Tensor:
@@ -169,11 +218,11 @@ def _medians(g: torch.Tensor, method: str) -> torch.Tensor:
 def _threshold(g: torch.Tensor, med: torch.Tensor, exclude: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Threshold and exclusion bitmaps of ``g`` ``(M, H, W)`` uint8 at per-row levels ``med`` ``(M,)``."""
     m = med.reshape(-1, 1, 1)
-    hi = (m + exclude).clamp(max=255).to(torch.uint8)  # g > 255 never holds: clamping is exact
-    lo = (m - exclude).clamp(0, 255).to(torch.uint8)
+    hi = (m + exclude).clamp(max=255)  # g > 255 never holds: clamping is exact
+    lo = (m - exclude).clamp(0, 255)  # 0 <= lo <= hi <= 255
     tb = g > m.clamp(max=255).to(torch.uint8)
-    eb = g > hi
-    eb |= g < lo
+    # g outside [lo, hi]  <=>  (g - lo) mod 256 > hi - lo: one uint8 subtraction (wraps) and one comparison
+    eb = torch.sub(g, lo.to(torch.uint8)) > (hi - lo).to(torch.uint8)
     if exclude == 0:  # median 256 (OpenCV, mostly saturated frame): |255 - 256| > 0 counts too
         eb |= g.eq(255) & (m > 255)
     return tb, eb
@@ -220,11 +269,11 @@ def mtb_bitmaps(
         >>> int(tb.sum()), int(eb.sum())
         (8, 15)
     """
-    check_stack(images)
     check_choice(method, "method", MTB_METHODS)
     _check_exclude(exclude_range)
+    g = _checked_grey(images, method)
     b, n, _, h, w = images.shape
-    g = _grey(images, method).reshape(b * n, h, w)
+    g = g.reshape(b * n, h, w)
     tb, eb = _bitmaps(g, _exclude_levels(exclude_range), method)
     return tb.reshape(b, n, 1, h, w), eb.reshape(b, n, 1, h, w)
 
@@ -508,7 +557,8 @@ def _robust_score(counts: tuple[torch.Tensor, ...], min_valid: int) -> torch.Ten
 def _unique_words(g: torch.Tensor, exclude: int, i_a: torch.Tensor, i_b: torch.Tensor):
     """Packed bitmaps of the frames ``g[i_a]`` and ``g[i_b]``, each distinct frame computed once."""
     uniq, inv = torch.unique(torch.cat([i_a, i_b]), return_inverse=True)
-    words = _packed_frames(g.index_select(0, uniq), exclude, "robust")
+    # every frame used (sorted unique indices 0..M-1): no copy of the level
+    words = _packed_frames(g if uniq.shape[0] == g.shape[0] else g.index_select(0, uniq), exclude, "robust")
     return _select(words, inv[: i_a.shape[0]]), _select(words, inv[i_a.shape[0] :])
 
 
@@ -633,9 +683,16 @@ def mtb_shift(
         >>> torch.equal(shifts, s.shifts), bool((quality > 0.9).all())
         (True, True)
     """
-    check_stack(images)
-    _check_args(method, max_bits, exclude_range, max_shift, min_size, candidates, pairs, reference)
+    check_float(images, "images")
+    check_ndim(images, 5, "images", "(B, N, C, H, W)")
     b, n, _, h, w = images.shape
+    if n <= 1 or b * h * w == 0:  # nothing to align (N = 0 raises here)
+        check_stack(images)
+        grey = None
+    else:  # value check fused with the grey conversion
+        check_choice(method, "method", MTB_METHODS)
+        grey = _checked_grey(images, method)
+    _check_args(method, max_bits, exclude_range, max_shift, min_size, candidates, pairs, reference)
     dev = images.device
     ref = _resolve_reference(reference, n)
     shifts = torch.zeros(b, n, 2, dtype=torch.long, device=dev)
@@ -647,7 +704,7 @@ def mtb_shift(
         partner = {i: ref for i in others}
     else:  # each frame against its neighbour towards the reference; shifts accumulate along the chain
         partner = {i: (i + 1 if i < ref else i - 1) for i in others}
-    grey = _grey(images, method).reshape(b * n, h, w)
+    grey = grey.reshape(b * n, h, w)
     exclude = _exclude_levels(exclude_range)
     side = min(h, w)
     if method == "opencv":

@@ -14,6 +14,14 @@ estimate is refined three times with the medians and histograms taken over the o
 only (the same scene points in both frames; the fix that also makes the robust MTB work on small frames). Cost: one pass over the pixels plus ``O((H + W) S)`` for ``S`` candidate shifts,
 so it suits video rates; it is less robust than MTB for large shifts on small images (the histograms of a shifted
 frame also count the columns that enter and leave the view).
+
+Large frames (over ``2^21`` pixels, step ``k = HW // 2^21``, e.g. 5 at 4000x3000) take their histograms from a
+uniform subsample: the column histograms count the rows of every ``k``-th band of 64 rows, the row histograms the
+columns of every ``k``-th band of 64 columns, thresholded at the median of both samples; only the sampled pixels are
+converted to grey (the input value check still reads every value). Bands much wider than the shifts keep the
+two frames' samples on mostly the same scene content. Measured on 8 shaken 4000x3000 benchmark stacks
+(``scripts/benchmark.py`` scenes, seeds 0-7): 16/16 frames exact, as with full histograms (seeds 0-4: 10/10);
+``2^20`` (k = 11) gave 15/16. :func:`row_column_histograms` always counts every pixel.
 """
 
 from __future__ import annotations
@@ -29,10 +37,12 @@ from .mtb import (
     _check_exclude,
     _exclude_levels,
     _grey,
+    _median_of,
     _medians,
     _overlap_medians,
     _resolve_reference,
 )
+from .mtb import _histograms as _frame_histograms
 
 __all__ = ["AlignRowColumn", "align_row_column", "row_column_histograms"]
 
@@ -41,34 +51,71 @@ __all__ = ["AlignRowColumn", "align_row_column", "row_column_histograms"]
 _ROUNDS = 3
 
 
-def _counts(g: torch.Tensor, exclude: int, med: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """White / black bitmaps of ``g`` ``(M, H, W)`` uint8 (median threshold, exclusion band)."""
-    med = (_medians(g, "robust") if med is None else med).reshape(-1, 1, 1)
-    hi = (med + exclude).clamp(max=255).to(torch.uint8)
-    lo = (med - exclude).clamp(0, 255).to(torch.uint8)
-    return g > hi, g < lo
+#: frames above this many pixels build their histograms from a uniform subsample (:func:`_sample_step`)
+_SAMPLE_PIXELS = 1 << 21
+#: large frames: sampled bands of this many rows / columns (much wider than typical shifts, so that the bands of
+#: two frames mostly see the same scene content)
+_BAND = 64
+
+
+def _sample_step(h: int, w: int) -> int:
+    """Subsampling factor of the histograms of an ``H x W`` frame: 1 up to ``_SAMPLE_PIXELS`` pixels, else
+    ``HW // _SAMPLE_PIXELS`` (5 at 4000x3000)."""
+    return max(1, (h * w) // _SAMPLE_PIXELS)
+
+
+def _levels(med: torch.Tensor, exclude: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """uint8 bounds ``(M, 1, 1)`` of the exclusion band around the median levels ``med`` ``(M,)``."""
+    med = med.reshape(-1, 1, 1)
+    return (med + exclude).clamp(max=255).to(torch.uint8), (med - exclude).clamp(0, 255).to(torch.uint8)
+
+
+def _axis_counts(g: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, dim: int) -> torch.Tensor:
+    """White (``g > hi``) and black (``g < lo``) counts of ``g`` ``(M, H, W)`` uint8 summed over ``dim``:
+    ``(M, 2, W)`` for ``dim=1``, ``(M, 2, H)`` for ``dim=2``, float64 (exact integer counts)."""
+    acc = torch.int16 if dim == 1 and g.shape[1] < (1 << 15) else torch.int32  # column sums of uint8 bytes
+    white = (g > hi).view(torch.uint8).sum(dim=dim, dtype=acc)
+    black = (g < lo).view(torch.uint8).sum(dim=dim, dtype=acc)
+    return torch.stack([white, black], dim=1).to(torch.float64)
 
 
 def _histograms(g: torch.Tensor, exclude: int, med: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(M, H, W)`` uint8 -> row histograms ``(M, 2, H)`` and column histograms ``(M, 2, W)`` (white, black),
     float64 counts (thresholds at ``med`` ``(M,)`` or the frames' own medians)."""
-    h, w = g.shape[-2:]
-    white, black = _counts(g, exclude, med)
-    # counts as matrix products with ones (BLAS; exact: integers below 2^24 in float32 for frames under 16M px)
-    work = torch.float32 if h * w < (1 << 24) else torch.float64
-    both = torch.stack([white, black], dim=1).to(work)  # (M, 2, H, W)
-    rows = both @ torch.ones(w, 1, dtype=work, device=g.device)
-    cols = torch.ones(1, h, dtype=work, device=g.device) @ both
-    return rows.squeeze(-1).to(torch.float64), cols.squeeze(-2).to(torch.float64)
+    hi, lo = _levels(_medians(g, "robust") if med is None else med, exclude)
+    return _axis_counts(g, hi, lo, 2), _axis_counts(g, hi, lo, 1)
+
+
+def _band_grey(images: torch.Tensor, dim: int, step: int) -> torch.Tensor:
+    """Grey levels (:func:`~torchhdr.align.mtb_grey`) of every ``step``-th band of ``_BAND`` rows (``dim=3``) or
+    columns (``dim=4``) of ``images``, concatenated along that dim: ``(B, N, H', W)`` or ``(B, N, H, W')`` uint8.
+    Each band is converted from a view, so only the sampled pixels are read."""
+    length = images.shape[dim]
+    return torch.cat([_grey(images.narrow(dim, i, min(_BAND, length - i)), "robust")
+                      for i in range(0, length, step * _BAND)], dim=dim - 1)
+
+
+def _sampled_histograms(images: torch.Tensor, exclude: int, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row and column histograms ``(M, 2, H)``, ``(M, 2, W)`` of large frames from a uniform subsample: the
+    column histograms count the rows of every ``step``-th band of ``_BAND`` rows, the row histograms the columns
+    of every ``step``-th band of ``_BAND`` columns (``1 / step`` of each), both thresholded at the median of the two
+    samples together; the grey image of the other pixels is never computed. NCC is invariant to the scale of the
+    histograms, so the counts are used as they are."""
+    b, n, _, h, w = images.shape
+    m = b * n
+    g_rows = _band_grey(images, 3, step).reshape(m, -1, w)  # (M, h', W)
+    g_cols = _band_grey(images, 4, step).reshape(m, h, -1)  # (M, H, w')
+    hist = _frame_histograms(g_rows) + _frame_histograms(g_cols)
+    med = _median_of(hist, "robust", g_rows[0].numel() + g_cols[0].numel())
+    hi, lo = _levels(med, exclude)
+    return _axis_counts(g_cols, hi, lo, 2), _axis_counts(g_rows, hi, lo, 1)
 
 
 def _overlap_histograms(g: torch.Tensor, est: torch.Tensor, exclude: int, moving: bool):
     """Row and column histograms ``(M, 2, H)``, ``(M, 2, W)`` of ``g`` ``(M, H, W)`` over the pixels that overlap
     the other frame under the shifts ``est`` ``(M, 2)``, thresholded at the median of that overlap."""
     h, w = g.shape[-2:]
-    med = _overlap_medians(g, est, moving).reshape(-1, 1, 1)
-    hi = (med + exclude).clamp(max=255).to(torch.uint8)
-    lo = (med - exclude).clamp(0, 255).to(torch.uint8)
+    hi, lo = _levels(_overlap_medians(g, est, moving), exclude)
     sgn = 1 if moving else -1
     px = torch.arange(w, device=g.device) + sgn * est[:, 0:1]
     py = torch.arange(h, device=g.device) + sgn * est[:, 1:2]
@@ -173,6 +220,7 @@ def align_row_column(
     matched with its neighbour towards the reference (frames ordered by exposure: neighbours look most alike)
     and the shifts are summed along the chain, each frame's total kept within ``max_shift``; ``"reference"``
     matches every frame with the reference directly. Frames without white or black pixels get shift 0.
+    Frames over ``2^21`` pixels use histograms of a uniform band subsample (module docstring).
 
     Args:
         images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
@@ -208,8 +256,12 @@ def align_row_column(
         return shifts
     exclude = _exclude_levels(exclude_range)
     small = max_shift > _OVERLAP_RATIO * min(h, w)  # large shifts for the size: overlap thresholds (as MTB)
-    g = _grey(images, "robust").reshape(b * n, h, w)
-    rows, cols = _histograms(g, exclude)  # full histograms (M, 2, H) / (M, 2, W)
+    step = 1 if small else _sample_step(h, w)
+    if step > 1:  # large frames: histograms of a uniform subsample
+        rows, cols = _sampled_histograms(images, exclude, step)
+    else:
+        g = _grey(images, "robust").reshape(b * n, h, w)
+        rows, cols = _histograms(g, exclude)  # full histograms (M, 2, H) / (M, 2, W)
     frame = torch.arange(b, device=dev).mul_(n).unsqueeze(1)
     if pairs == "reference":
         partner = {i: ref for i in others}

@@ -240,12 +240,11 @@ def test_missing_mid_level_in_one_channel_and_uninformative_channel():
     lut = calibrate_robertson(odd, t)
     torch.testing.assert_close(lut[:, 1:], ref[:, 1:], atol=0, rtol=0)  # the other channels are untouched
     assert bool(torch.isfinite(lut).all()) and bool((lut.diff(dim=-1) >= 0).all())
-    # a channel that only holds the clipping levels (weight 0) says nothing about g: NaN there, others unaffected
+    # a channel that only holds the clipping levels (weight 0) says nothing about g: a typed error naming it
     dead = x.clone()
     dead[:, :, 2] = (dead[:, :, 2] > 0.5).to(dead)
-    out = calibrate_robertson(dead, t)
-    assert bool(torch.isnan(out[:, 2]).all())
-    torch.testing.assert_close(out[:, :2], ref[:, :2], atol=0, rtol=0)
+    with pytest.raises(ValueRangeError, match=r"\(stack, channel\) \[\(0, 2\)\]"):
+        calibrate_robertson(dead, t)
 
 
 # ---------------------------------------------------------------- batching, module, inputs

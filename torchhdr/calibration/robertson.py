@@ -38,7 +38,7 @@ from ..core.checks import (
     check_same_device,
     check_stack,
 )
-from ..core.errors import ConfigError, ShapeError
+from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from ..merge.weights import weights_hat
 from .debevec import finalize_log_response
@@ -116,7 +116,7 @@ def calibrate_robertson(
     ``g(z_mid) = 1``. Since every iteration is linear in ``g`` followed by a scalar normalisation, the gauge only
     scales the curve (and the early-stopping change); stacks that observe the mid level give exactly the result
     they gave before. A stack and channel with no observed level of positive weight (e.g. only 0 and ``L - 1``)
-    carries no information about ``g`` and returns NaN for that channel.
+    carries no information about ``g``: that is a ``ValueRangeError`` naming the stack and channel.
 
     Iterates eq. 3.18 / 3.19 (see the module docstring) from the linear response, at most ``max_iter`` times.
     Early stopping (``threshold > 0``) reads the change back to the host once per iteration (one device sync per
@@ -145,7 +145,7 @@ def calibrate_robertson(
     Raises:
         ShapeError: ``images`` not ``(B, N, C, H, W)`` or ``N < 2``.
         DTypeError: non-float images.
-        ValueRangeError: images outside [0, 1] or not finite.
+        ValueRangeError: images outside [0, 1] or not finite; a stack / channel with only clipping levels.
         ExposureError: exposure missing, of the wrong shape, not positive or not distinct.
         DeviceError: images and exposure on different devices.
         ConfigError: bad keyword argument.
@@ -195,6 +195,12 @@ def calibrate_robertson(
     mid = n_lev // 2
     seen_bc = seen.reshape(b, c, n_lev)
     lo, hi, frac, informative = _mid_gauge(seen_bc & (wl > 0), mid)  # (B, C, 1) x 3, (B, C)
+    if not bool(informative.all()):  # host sync (setup): a curve without any data is an error, never NaN
+        bad = [(int(i), int(j)) for i, j in (~informative).nonzero().tolist()]
+        raise ValueRangeError(
+            f"images: expected every stack and channel to hold pixel levels of positive weight (not only the "
+            f"clipping levels 0 and {levels - 1}), got none for (stack, channel) {bad}: nothing to calibrate on"
+        )
     # Both half-steps are linear in g, so one iteration is g <- normalise(diag(1 / |Omega|) S diag(w) g) with the
     # block-diagonal, symmetric (B*C, L, L) operator  S = sum_u (count_u / den_u) a_u a_u^T,
     # a_u = sum_i t_i e_{z_ui}  (then (S diag(w) g)(m) = sum_{u, i: z_ui = m} count_u t_i E_u numerator of eq. 3.19).
@@ -234,7 +240,6 @@ def calibrate_robertson(
         constrained = seen_bc & (g > 0) & (wl > 0)
         log_g = torch.where(constrained, g.clamp_min(torch.finfo(f64).tiny).log(), torch.zeros_like(g))
         g = finalize_log_response(log_g, constrained=constrained)
-    g = torch.where(informative.unsqueeze(-1), g, torch.full_like(g, float("nan")))
     return g.to(images.dtype)
 
 
@@ -261,7 +266,7 @@ def _mid_gauge(observed: torch.Tensor, mid: int):
 
 def _gauge_value(g: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
     """``g(lo)^(1 - frac) g(hi)^frac`` per curve, ``(B, C, 1)``; exactly ``g(lo)`` where ``lo == hi``; 1 where it
-    vanishes (uninformative curves, set to NaN at the end)."""
+    vanishes (uninformative curves, rejected before the iterations)."""
     g_lo, g_hi = torch.gather(g, -1, lo), torch.gather(g, -1, hi)
     tiny = torch.finfo(g.dtype).tiny
     geo = torch.exp(torch.lerp(g_lo.clamp_min(tiny).log(), g_hi.clamp_min(tiny).log(), frac))

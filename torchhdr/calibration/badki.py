@@ -41,7 +41,7 @@ from ..core.checks import (
 )
 from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
-from .rank import finish_rank_response, reject_outliers, resolve_ambiguity, solve_rank
+from .rank import check_number, check_window, finish_rank_response, reject_outliers, resolve_ambiguity, solve_rank
 
 __all__ = ["BADKI_IMFS", "CalibrateBadki", "badki_observations", "calibrate_badki"]
 
@@ -134,11 +134,9 @@ def _check_args(imf, group_size, degree, iterations, monotonicity, min_levels, l
     check_int(outlier_rounds, "outlier_rounds", minimum=0)
     check_int(seed, "seed", minimum=0)
     check_int(levels, "levels", minimum=3)
-    for v, name in ((low, "low"), (high, "high"), (alpha, "alpha"), (beta, "beta")):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"{name}: expected a number in [0, 1], got {v!r}")
-    if not 0.0 <= low < high <= 1.0:
-        raise ConfigError(f"low, high: expected 0 <= low < high <= 1, got low={low!r}, high={high!r}")
+    check_window(low, high)
+    check_number(alpha, "alpha")
+    check_number(beta, "beta")
     if not 0.0 < alpha < 1.0 or not 0.0 < beta < 1.0:
         raise ConfigError(f"alpha, beta: expected both in (0, 1), got alpha={alpha!r}, beta={beta!r}")
 

@@ -335,6 +335,20 @@ def finish_rank_response(
 # Lee et al. 2013: pixel correspondences
 
 
+def check_number(value: object, name: str) -> None:
+    """A finite real number (not a bool), else ConfigError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name}: expected a number in [0, 1], got {value!r}")
+
+
+def check_window(low: object, high: object) -> None:
+    """The well-exposed window ``0 <= low < high <= 1`` of the rank calibrators, else ConfigError."""
+    check_number(low, "low")
+    check_number(high, "high")
+    if not 0.0 <= low < high <= 1.0:
+        raise ConfigError(f"low, high: expected 0 <= low < high <= 1, got low={low!r}, high={high!r}")
+
+
 def _check_args(group_size, degree, samples, iterations, monotonicity, min_rows, low, high, outlier_rounds,
                 levels) -> None:
     if group_size is not None:
@@ -346,11 +360,7 @@ def _check_args(group_size, degree, samples, iterations, monotonicity, min_rows,
     check_int(min_rows, "min_rows", minimum=2)
     check_int(outlier_rounds, "outlier_rounds", minimum=0)
     check_int(levels, "levels", minimum=3)
-    for v, name in ((low, "low"), (high, "high")):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"{name}: expected a number in [0, 1], got {v!r}")
-    if not 0.0 <= low < high <= 1.0:
-        raise ConfigError(f"low, high: expected 0 <= low < high <= 1, got low={low!r}, high={high!r}")
+    check_window(low, high)
 
 
 def _sorted_stack(images: torch.Tensor, exposure: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

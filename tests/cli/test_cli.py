@@ -232,3 +232,49 @@ def test_run_save_weights_writes_one_map_per_frame(tmp_path):
     assert cfg["steps"][1]["args"]["weight_mode"] == "luminance" and "weights" in cfg["outputs"]
     assert main(["run", "fuse_mertens", str(tmp_path / "s"), "--out", str(tmp_path / "o2"), "--quiet",
                  "--save", "weights"]) == 2  # no merge to take weights from: a user error
+
+
+def _dynamic_stack(folder: pathlib.Path, seed: int = 0, size=(48, 64)):
+    from torchhdr.io import write_image
+    from torchhdr.testing import synthetic_stack
+
+    s = synthetic_stack(height=size[0], width=size[1], moving_objects=2, generator=seed)
+    folder.mkdir(parents=True)
+    names = []
+    for n in range(s.images.shape[1]):
+        names.append(f"f{n}.png")
+        write_image(folder / names[-1], s.images[0, n], bits=8)
+    (folder / "stack.yaml").write_text(yaml.safe_dump({"images": names,
+                                                       "exposure_times": s.exposure[0].tolist()}))
+    return s
+
+
+def test_run_deghost_flow_saves_flow_and_aligned_frames(tmp_path):
+    """deghost_flow runs end to end; --save flow writes one colour map per frame (the reference's is flat white:
+    zero flow), --save aligned one frame per exposure; both listed in run.json."""
+    from torchhdr.flow import flow_to_color
+
+    s = _dynamic_stack(tmp_path / "d")
+    out = tmp_path / "out"
+    rc = main(["run", "deghost_flow", str(tmp_path / "d"), "--out", str(out), "--quiet", "--save", "flow",
+               "--save", "aligned", "--set", "steps.3.args.warps=1", "--set", "steps.3.args.sor_iterations=2"])
+    assert rc == 0
+    report = json.loads((out / "run.json").read_text())
+    written = report["stacks"][0]["outputs"]
+    assert {"d.exr", "d.png", "d_flow_0.png", "d_flow_2.png", "d_aligned_0.png", "d_aligned_1.png"} <= set(written)
+    ref_flow = read_image(out / "d_flow_1.png")
+    assert ref_flow.shape == (3, 48, 64)
+    white = flow_to_color(torch.zeros(1, 2, 2, 2))[0, :, 0, 0]
+    assert torch.allclose(ref_flow[:, 0, 0], white, atol=1 / 255)
+    # the reference frame is not moved by the shift alignment
+    assert torch.allclose(read_image(out / "d_aligned_1.png"), s.images[0, 1], atol=0.5 / 255)
+    rad = read_exr(out / "d.exr")
+    assert torch.isfinite(rad).all() and float(rad.min()) >= 0
+
+
+def test_run_save_flow_without_a_flow_step_is_a_config_error(tmp_path):
+    _small_stack(tmp_path / "s")
+    assert main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--quiet",
+                 "--save", "flow"]) == 2
+    assert main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--quiet",
+                 "--save", "aligned"]) == 2

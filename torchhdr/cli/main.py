@@ -171,6 +171,19 @@ def run_stacks(
                     p = out_dir / f"{name}_weights_{n}.png"
                     write_image(p, wmap.clamp(0, 1), bits=8)
                     written.append(p.name)
+            if "flow" in pipeline.outputs:  # --save flow: Middlebury colour coding, one map per frame
+                from ..flow import flow_to_color
+
+                flows = out["flow"][b].float().cpu()
+                for n, colour in enumerate(flow_to_color(flows)):
+                    p = out_dir / f"{name}_flow_{n}.png"
+                    write_image(p, colour.clamp(0, 1), bits=8)
+                    written.append(p.name)
+            if "images" in pipeline.outputs:  # --save aligned: the aligned stack, one image per frame
+                for n, frame in enumerate(out["images"][b].float().cpu()):
+                    p = out_dir / f"{name}_aligned_{n}.png"
+                    write_image(p, frame.clamp(0, 1), bits=bits)
+                    written.append(p.name)
             st.update(status="ok", outputs=written, seconds=round(elapsed / len(batch), 4), steps=timings,
                       batch_size=len(batch))
 
@@ -247,6 +260,23 @@ def with_weight_maps(pipe):
     return Pipeline.from_config(cfg)
 
 
+def with_saved_outputs(pipe, key: str, what: str):
+    """The pipeline with ``key`` among its outputs (``--save flow`` / ``--save aligned``).
+
+    ``flow`` needs a step that writes ``flow`` (e.g. ``flow.gradient_constancy``); ``images`` (the aligned stack)
+    a step that rewrites ``images`` (``align.warp``, ``deghost.sen2012``). Otherwise a ``ConfigError`` says so.
+    """
+    from ..pipeline import Pipeline
+
+    if not any(key in s.writes() for s in pipe.steps):
+        hint = ("flow.gradient_constancy" if key == "flow" else "align.warp or deghost.sen2012")
+        raise ConfigError(f"--save {what}: no step of the pipeline writes '{key}'; add a {hint} step")
+    cfg = pipe.to_config()
+    if key not in cfg["outputs"]:
+        cfg["outputs"].append(key)
+    return Pipeline.from_config(cfg)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from ..io import find_stacks
     from ..pipeline import Pipeline
@@ -255,6 +285,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     pipe = Pipeline.from_config(args.config, args.set or [])
     if "weights" in (args.save or []):
         pipe = with_weight_maps(pipe)
+    if "flow" in (args.save or []):
+        pipe = with_saved_outputs(pipe, "flow", "flow")
+    if "aligned" in (args.save or []):
+        pipe = with_saved_outputs(pipe, "images", "aligned")
     out_dir = pathlib.Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[pathlib.Path] = []
@@ -478,9 +512,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--half", action="store_true", help="write half-float EXR (default float32)")
     r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth of the PNG display image")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    r.add_argument("--save", action="append", choices=("weights",), metavar="WHAT",
+    r.add_argument("--save", action="append", choices=("weights", "flow", "aligned"), metavar="WHAT",
                    help="also write 'weights': <stack>_weights_<n>.png, the merge's normalised weights of frame n "
-                        "as 8-bit grey (RGB for per-channel weights) maps")
+                        "as 8-bit grey (RGB for per-channel weights) maps; 'flow': <stack>_flow_<n>.png, the flow "
+                        "of frame n to the reference in the Middlebury colour coding; 'aligned': "
+                        "<stack>_aligned_<n>.png, frame n after alignment (align.warp / deghost.sen2012). Repeatable")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("calibrate", help="recover the camera response of a stack")

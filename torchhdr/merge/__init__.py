@@ -2,6 +2,7 @@
 
 from ._engine import CLIP_MODES, MERGE_ESTIMATORS, MERGE_WEIGHT_MODES
 from .debevec import MergeDebevec, merge_debevec
+from .flow import FLOW_FILLS, MergeFlow, consistency_weight, merge_flow
 from .linear import MergeLinear, merge_linear
 from .robertson import MergeRobertson, merge_robertson
 from .weights import (
@@ -33,6 +34,10 @@ from .weights import (
 __all__ = [
     "CLIP_MODES",
     "EXPOSURE_SCALED_WEIGHTS",
+    "FLOW_FILLS",
+    "MergeFlow",
+    "consistency_weight",
+    "merge_flow",
     "MERGE_ESTIMATORS",
     "MERGE_WEIGHTS",
     "MERGE_WEIGHT_MODES",

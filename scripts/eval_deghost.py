@@ -19,6 +19,8 @@ Methods:
   * ``rejection``: merge.flow without flow (consistency weights only, no motion compensation);
   * ``flow``: flow.gradient_constancy (``FLOW_ARGS``; its coarse-to-fine search also absorbs the shake),
     merge.flow (Kang-style consistency weights, best consistent frame where the reference is clipped);
+  * ``flow_fb``: ``flow`` plus flow.consistency (forward-backward) masks given to merge.flow (not in the default
+    list: one more flow solve; on this protocol it rejects more good pixels than ghosts, about -0.3 dB);
   * ``mtb_flow``: align.mtb + warp first, then ``flow`` on the aligned stack (the deghost_flow.yaml recipe);
   * ``sen2012``: deghost.sen2012 (patch-based synthesis), when available.
 
@@ -99,6 +101,15 @@ def method_mtb_flow(s):
     return rad
 
 
+def method_flow_fb(s):
+    from torchhdr.flow import flow_consistency
+
+    flow = flow_to_reference(s.images, **FLOW_ARGS)
+    consistent = flow_consistency(s.images, flow, **FLOW_ARGS)
+    rad, _ = merge_flow(s.images, s.exposure, s.inverse_response, flow, consistent)
+    return rad
+
+
 def method_rejection(s):
     rad, _ = merge_flow(s.images, s.exposure, s.inverse_response)
     return rad
@@ -112,7 +123,7 @@ def method_sen2012(s):
 
 
 METHODS = {"plain": method_plain, "mtb": method_mtb, "rejection": method_rejection, "flow": method_flow,
-           "mtb_flow": method_mtb_flow, "sen2012": method_sen2012}
+           "flow_fb": method_flow_fb, "mtb_flow": method_mtb_flow, "sen2012": method_sen2012}
 
 
 def _available(names):

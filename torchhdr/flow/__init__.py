@@ -8,6 +8,7 @@ Helpers: :func:`warp_flow` (re-exported from :mod:`torchhdr.align.warp`), :func:
 
 from ..align.warp import warp_flow
 from ..metrics import flow_epe
+from .consistency import FlowConsistency, flow_consistency
 from .utils import (
     color_wheel,
     endpoint_error,
@@ -22,9 +23,11 @@ from .zimmer import (
 )
 
 __all__ = [
+    "FlowConsistency",
     "FlowGradientConstancy",
     "color_wheel",
     "endpoint_error",
+    "flow_consistency",
     "flow_epe",
     "flow_gradient_constancy",
     "flow_pyramid_sizes",

@@ -24,6 +24,7 @@ from .homography import (
     match_descriptors,
     ransac_homography,
 )
+from .mtb_rotation import AlignMTBRotation, align_mtb_rotation, mtb_rotation, rotation_homography
 from .row_column import AlignRowColumn, align_row_column, row_column_histograms
 from .warp import (
     WARP_TRANSFORMS,
@@ -69,4 +70,8 @@ __all__ = [
     "warp_flow",
     "warp_homography",
     "warp_shifts",
+    "AlignMTBRotation",
+    "align_mtb_rotation",
+    "mtb_rotation",
+    "rotation_homography",
 ]

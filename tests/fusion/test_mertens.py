@@ -78,6 +78,35 @@ def test_weights_normalised_and_masks_zero_them(stack, device, dtype):
     assert torch.allclose(wm, ren, atol=1e-5)
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [{}, OPENCV, {"contrast": 2.0, "saturation": 0.5, "exposedness": 1.0, "grey": "mean"}],
+    ids=["paper", "opencv", "exps"],
+)
+def test_fast_weights_equal_the_autograd_path(kw, device, monkeypatch):
+    """Without autograd the weights run in reused buffers (the opencv grey as two fused float32 adds where ATen's
+    add is a fused multiply-add, sqrt with exact zeros masked out): bit-identical to the autograd path, grey and
+    clipped pixels (exact-zero saturation and contrast) included, and so is the float64 route for the grey."""
+    from torchhdr.fusion import mertens as mod
+
+    g = torch.Generator().manual_seed(12)
+    x = (torch.rand(1, 3, 3, 45, 70, generator=g) * 255).round() / 255
+    x[..., :10, :20] = x[..., :1, :10, :20]  # grey pixels: R = G = B
+    x[:, 0, :, 30:, 50:] = 0.0  # clipped
+    x[:, 2, :, 30:, 50:] = 1.0
+    x = x.to(device)
+    mask = (torch.rand(1, 3, 1, 45, 70, generator=g) > 0.2).to(device)
+    wkw = {k: v for k, v in kw.items() if k not in ("levels", "clip")}
+    slow = mertens_weights(x.clone().requires_grad_(True), mask, **wkw).detach()
+    with torch.no_grad():
+        assert torch.equal(mertens_weights(x, mask, **wkw), slow)
+        monkeypatch.setattr(mod, "_fused_add", lambda dev: False)
+        assert torch.equal(mertens_weights(x, mask, **wkw), slow)
+    fast_out = fuse_mertens(x, mask, **kw)
+    slow_out = fuse_mertens(x.clone().requires_grad_(True), mask, **kw).detach()
+    assert float((fast_out - slow_out).abs().max()) <= 1e-6
+
+
 def test_exponent_zero_switches_a_measure_off(stack):
     x = stack.images
     w_flat = mertens_weights(x, contrast=0.0, saturation=0.0, exposedness=0.0)

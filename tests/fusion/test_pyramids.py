@@ -88,22 +88,28 @@ def test_blend_equals_blend_of_explicit_pyramids(device):
     assert torch.allclose(out_c, out, atol=1e-12)
 
 
-@pytest.mark.parametrize("chunk", [1, 200, 5000])
-def test_chunked_fast_path_equals_the_autograd_path(monkeypatch, chunk):
-    """The no-grad path works on chunks of rows (reused buffers); any chunk size gives the same result as the
-    whole-level autograd path."""
+@pytest.mark.parametrize("chunk,batch_pixels", [(1, 4096), (200, 16), (5000, 4096), (1 << 17, 1)])
+@pytest.mark.parametrize("h,w", [(133, 70), (61, 97)])
+def test_chunked_fast_path_equals_the_autograd_path(monkeypatch, chunk, batch_pixels, h, w):
+    """The no-grad path works coarse to fine on chunks of rows (reused buffers, recursion down to levels of at most
+    ``_BATCH_PIXELS`` pixels); any chunk size, depth and odd or even size gives the autograd path's result."""
     from torchhdr.fusion import pyramids as pyr
 
     monkeypatch.setattr(pyr, "_CHUNK_ELEMS", chunk)
+    monkeypatch.setattr(pyr, "_BATCH_PIXELS", batch_pixels)
     g = torch.Generator().manual_seed(9)
-    x = torch.rand(2, 3, 3, 53, 38, generator=g, dtype=torch.float64)
-    w = torch.rand(2, 3, 1, 53, 38, generator=g, dtype=torch.float64)
-    fast = laplacian_blend(x, w)
-    slow = laplacian_blend(x.requires_grad_(True), w).detach()
+    x = torch.rand(2, 3, 3, h, w, generator=g, dtype=torch.float64)
+    wt = torch.rand(2, 3, 1, h, w, generator=g, dtype=torch.float64)
+    fast = laplacian_blend(x, wt)
+    slow = laplacian_blend(x.clone().requires_grad_(True), wt).detach()
     assert float((fast - slow).abs().max()) < 1e-12
-    d = pyr_down(x[:, 0].detach())
-    x0 = x[:, 0].detach()
-    assert float((d - pyr._down(x0, pyr._Workspace(x0.device, x0.dtype), "t")).abs().max()) < 1e-12
+    wc = torch.rand(2, 3, 3, h, w, generator=g, dtype=torch.float64)  # per-channel weights
+    fast_c = laplacian_blend(x, wc, levels=4)
+    slow_c = laplacian_blend(x.clone().requires_grad_(True), wc, levels=4).detach()
+    assert float((fast_c - slow_c).abs().max()) < 1e-12
+    x0 = x[:, 0]
+    d = pyr._down(x0, pyr._Workspace(x0.device, x0.dtype), "t")
+    assert float((pyr_down(x0) - d).abs().max()) < 1e-12
 
 
 def test_blend_batched_equals_per_stack():

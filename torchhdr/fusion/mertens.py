@@ -38,7 +38,14 @@ from ..core.checks import (
 )
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
-from .pyramids import _blend, _reflect_list, _resolve_levels, _work
+from .pyramids import (
+    _blend,
+    _down_rows_ws,
+    _reflect_list,
+    _resolve_levels,
+    _work,
+    _Workspace,
+)
 
 __all__ = ["ARITHMETIC", "GREY_WEIGHTS", "FuseMertens", "fuse_mertens", "mertens_weights", "opencv_levels"]
 
@@ -195,6 +202,149 @@ def _chunk_weight(
     return wt
 
 
+@functools.lru_cache(maxsize=16)
+def _fused_add(device: torch.device) -> bool:
+    """Whether ``torch.add(c, a, alpha=w)`` rounds once (a fused multiply-add) in float32 on ``device``.
+
+    OpenCV's grey conversion is ``fma(R, w_R, fma(B, w_B, G w_G))``; where ATen's kernel is fused (AVX2 / AVX-512
+    builds on CPU, CUDA) two float32 ``add(alpha=)`` calls reproduce it, otherwise the weights take the float64
+    route. Probed once per device on 8-bit levels, contiguous and strided with vector tails: True only if the
+    fused result is bit-exact everywhere AND separate rounding would differ somewhere (the probe discriminates)."""
+    g = torch.Generator().manual_seed(0)
+    q = torch.randint(0, 256, (3, 5, 70), generator=g).to(torch.float32).mul_(_f32(1.0 / 255.0)).to(device)
+    a, c = q[0, :, 1:68], q[1, :, 1:68]
+    w = _f32(0.114)
+    fused = torch.add(c, a, alpha=w)
+    exact = c.double().add_(a.double() * w).float()  # exact product (48 bits), one rounding in float64
+    separate = c + a * w
+    return bool(torch.equal(fused, exact)) and not bool(torch.equal(separate, exact))
+
+
+def _sqrt_(x: torch.Tensor, space: _Workspace) -> torch.Tensor:
+    """``x.sqrt_()``, bit-identical. ATen's float sqrt on CPU measured ~25x slower on exact zeros than on other
+    values (torch 2.13, MKL build; grey pixels have exactly zero saturation), so zeros become ones first and zeros
+    again after: ``sqrt(x + z) - z`` with ``z = (x == 0)`` (exact: ``z`` is 0 wherever ``x`` is not)."""
+    if x.device.type != "cpu":
+        return x.sqrt_()
+    z = torch.eq(x, 0.0, out=space.get("zero", x.shape))
+    return x.add_(z).sqrt_().sub_(z)
+
+
+def _chunk_views(
+    f: int, c: int, rr: int, w: int, space: _Workspace, space64: _Workspace | None
+) -> dict[str, torch.Tensor]:
+    """Workspace views of one chunk shape for :func:`_chunk_weight_into` (cached in ``space.plans``: every view is
+    a Python-level op, and all chunks but the last share their shape)."""
+    key = ("weights", f, c, rr, w)
+    v = space.plans.get(key)
+    if v is not None:
+        return v
+    r = rr - 2
+    src = space.get("src", (f, c, rr, w))
+    gp = space.get("gp", (f, 1, rr, w + 2))
+    xi = src[..., 1:-1, :]
+    q = 2 if w > 1 else 1
+    v = {
+        "src": src, "xi": xi, "gp": gp, "gi": gp[..., 1 : w + 1],
+        "pad_l": (gp[..., 0:1], gp[..., q : q + 1]),
+        "pad_r": (gp[..., w + 1 : w + 2], gp[..., w - 1 : w] if w > 1 else gp[..., 1:2]),
+        "lap": (gp[..., :-2, 1:-1], gp[..., 1:-1, :-2], gp[..., 1:-1, 1:-1], gp[..., 1:-1, 2:], gp[..., 2:, 1:-1]),
+        "sat": space.get("sat", (f, 1, r, w)), "mean": space.get("mean", (f, 1, r, w)),
+        "dev": space.get("dev", (f, 1, r, w)), "d3": space.get("d3", (f, c, r, w)),
+        "expo": space.get("expo", (f, 1, r, w)),
+    }
+    if c == 3:
+        v["rgb"] = (src[:, 0:1], src[:, 1:2], src[:, 2:3])
+        v["rgb_i"] = (xi[:, 0:1], xi[:, 1:2], xi[:, 2:3])
+    if space64 is not None:
+        v["t64"] = space64.get("t64", (f, 1, rr, w))
+    space.plans[key] = v
+    return v
+
+
+def _chunk_weight_into(
+    xh: torch.Tensor,
+    out: torch.Tensor,
+    space: _Workspace,
+    space64: _Workspace | None,
+    wc: float,
+    ws: float,
+    we: float,
+    sigma: float,
+    gw: tuple[float, float, float],
+    opencv: bool,
+) -> None:
+    """:func:`_chunk_weight` without autograd: ``W + eps`` of the chunk written into ``out`` ``(F, 1, R, W)``,
+    every temporary a view of a reused workspace buffer (no allocation, the chunk stays in cache). Same operations
+    in the same order, so bit-identical; the opencv grey uses two fused float32 ``add(alpha=)`` where
+    :func:`_fused_add` holds (``space64`` is None), else the float64 route."""
+    f, c, rr, w = xh.shape
+    v = _chunk_views(f, c, rr, w, space, space64)
+    src, xi = v["src"], v["xi"]
+    if opencv:  # 8-bit levels (the source chunk is read once; everything after runs in cache)
+        torch.mul(xh, 255.0, out=src).round_().mul_(_f32(1.0 / 255.0))
+    else:
+        src.copy_(xh)
+    have = False
+    if wc != 0.0:
+        gi = v["gi"]
+        if c == 1:
+            gi.copy_(src)
+        else:
+            red, green, blue = v["rgb"]
+            if opencv and space64 is None:  # fma(R, w_R, fma(B, w_B, G w_G)) in two fused float32 calls
+                torch.mul(green, _f32(gw[1]), out=gi)
+                gi.add_(blue, alpha=_f32(gw[2])).add_(red, alpha=_f32(gw[0]))
+            elif opencv:
+                t64 = v["t64"]
+                torch.mul(green, _f32(gw[1]), out=gi)
+                t64.copy_(gi).add_(blue, alpha=_f32(gw[2]))
+                gi.copy_(t64)
+                t64.copy_(gi).add_(red, alpha=_f32(gw[0]))
+                gi.copy_(t64)
+            else:
+                torch.mul(red, gw[0], out=gi)
+                gi.add_(green, alpha=gw[1]).add_(blue, alpha=gw[2])
+        for dst, s_ in (v["pad_l"], v["pad_r"]):
+            dst.copy_(s_)
+        up, left, centre, right, down = v["lap"]
+        torch.add(up, left, out=out)
+        out.add_(centre, alpha=-4.0).add_(right).add_(down).abs_()
+        if wc != 1.0:
+            out.pow_(wc)
+        have = True
+    if ws != 0.0 and c == 3:
+        sat, mean = v["sat"], v["mean"]
+        if opencv:
+            red, green, blue = v["rgb_i"]
+            d = v["dev"]
+            torch.add(blue, green, out=mean).add_(red).mul_(_f32(1.0 / 3.0))
+            torch.sub(blue, mean, out=sat)
+            sat.mul_(sat)
+            for ch in (green, red):
+                torch.sub(ch, mean, out=d)
+                sat.add_(d.mul_(d))
+        else:
+            d3 = v["d3"]
+            torch.mean(xi, dim=1, keepdim=True, out=mean)
+            torch.sub(xi, mean, out=d3).square_()
+            torch.mean(d3, dim=1, keepdim=True, out=sat)
+        _sqrt_(sat, space)
+        if ws != 1.0:
+            sat.pow_(ws)
+        out.mul_(sat) if have else out.copy_(sat)
+        have = True
+    if we != 0.0:
+        d3, e = v["d3"], v["expo"]
+        torch.sub(xi, 0.5, out=d3).square_()
+        torch.sum(d3, dim=1, keepdim=True, out=e).mul_(-we / (2.0 * sigma * sigma)).exp_()
+        out.mul_(e) if have else out.copy_(e)
+        have = True
+    if not have:
+        out.fill_(1.0)
+    out.add_(_EPS)
+
+
 def _weights(
     images: torch.Tensor,
     mask: torch.Tensor | None,
@@ -204,18 +354,63 @@ def _weights(
     sigma: float,
     gw,
     arithmetic: str = "default",
-) -> torch.Tensor:
-    """Normalised weights ``(B, N, 1, H, W)`` in the work dtype (float32 for ``opencv``); no checks."""
+    reduce: bool = False,
+):
+    """Normalised weights ``(B, N, 1, H, W)`` in the work dtype (float32 for ``opencv``); no checks. With
+    ``reduce`` (no autograd): ``(weights, reduced, base)``, ``reduced`` the frames' pyr_down ``(B, N, C, (H + 1)
+    // 2, (W + 1) // 2)`` and ``base = sum_n w_n x_n`` ``(B, C, H, W)``, computed chunk by chunk while the rows are
+    in cache (the blend's first level and full-size term, see :func:`~torchhdr.fusion.pyramids._blend_ws`); both
+    None unless the frames are in the work dtype."""
     b, n, _, h, w = images.shape
     opencv = arithmetic == "opencv"
     wk = torch.float32 if opencv else _work(images.dtype)
     out = torch.empty(b, n, 1, h, w, dtype=wk, device=images.device)
     if out.numel() == 0:
-        return out
+        return (out, None, None) if reduce else out
     # all frames of all stacks at once, chunk by chunk of rows (few Python calls, cache-sized temporaries)
     x = images.flatten(0, 1)
     flat = out.flatten(0, 1)
     step = max(2, _CHUNK_PIXELS // max(w * b * n, 1))
+    step -= step % 2  # even chunk starts: rows [r0, r1) give pyr_down rows [r0 / 2, (r1 + 1) // 2)
+    if not (torch.is_grad_enabled() and images.requires_grad):
+        # no autograd: reused buffers, and the mask and normalisation applied chunk by chunk while in cache
+        space = _Workspace(images.device, wk)
+        space64 = None
+        if opencv and images.shape[2] == 3 and wc != 0.0 and not _fused_add(images.device):
+            space64 = _Workspace(images.device, torch.float64)
+        tiny = torch.finfo(wk).tiny
+        g1 = base = None
+        if reduce and images.dtype == wk:
+            c = images.shape[2]
+            g1 = torch.empty(b * n, c, (h + 1) // 2, (w + 1) // 2, dtype=wk, device=images.device)
+            base = torch.empty(b, c, h, w, dtype=wk, device=images.device)
+        for r0 in range(0, h, step):
+            r1 = min(h, r0 + step)
+            if g1 is not None:  # first: reads rows r0 - 2 .. r1, which the weights then find in cache
+                c0, c1 = r0 // 2, (r1 + 1) // 2
+                gc = g1.narrow(-2, c0, c1 - c0)
+                _down_rows_ws(x, c0, c1, gc, space)
+                gc.mul_(1.0 / 256.0)
+            xin = _rows(x, r0, r1)
+            if opencv and xin.dtype != wk:  # opencv_levels converts to float32 first
+                xin = space.get("in", xin.shape).copy_(xin)
+            _chunk_weight_into(xin, flat[:, :, r0:r1], space, space64, wc, ws, we, sigma, gw, opencv)
+            oc = out[..., r0:r1, :]
+            if mask is not None:
+                m = mask[..., r0:r1, :]
+                oc.masked_fill_(~(m.all(dim=2, keepdim=True) if m.shape[2] > 1 else m), 0.0)
+            tot = space.get("total", (b, 1, 1, r1 - r0, w))
+            torch.sum(oc, dim=1, keepdim=True, out=tot).clamp_min_(tiny)
+            oc.div_(tot)
+            if base is not None:  # sum_n w_n x_n while frames and weights are in cache
+                xi = xin[..., 1 : r1 - r0 + 1, :].unflatten(0, (b, n))
+                ac = base.narrow(-2, r0, r1 - r0)
+                torch.mul(xi[:, 0], oc[:, 0], out=ac)
+                for k in range(1, n):
+                    ac.addcmul_(xi[:, k], oc[:, k])
+        if reduce:
+            return out, (None if g1 is None else g1.unflatten(0, (b, n))), base
+        return out
     for r0 in range(0, h, step):
         r1 = min(h, r0 + step)
         wt = _chunk_weight(_rows(x, r0, r1).to(wk), wc, ws, we, sigma, gw, opencv)
@@ -312,8 +507,9 @@ def fuse_mertens(
     any H x W). Paper defaults: exponents (1, 1, 1), sigma 0.2, clipped to [0, 1]. Preset ``opencv``
     (exponents 1, 1, 0, ``grey="opencv"``, ``arithmetic="opencv"``, ``clip=False``) matches
     ``cv2.createMergeMertens().process`` on 8-bit BGR frames (to ~2e-4/255 on real data). Fusing N copies of one
-    image returns that image. Works in float32 (float64 stays float64) and keeps one
-    blended pyramid in memory, accumulating the frames one by one.
+    image returns that image. Works in float32 (float64 stays float64); without autograd the weights
+    and the blend run on cache-sized chunks of rows in reused buffers (see
+    :func:`~torchhdr.fusion.laplacian_blend`).
 
     Args:
         images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``C`` in (1, 3), any frame order.
@@ -355,9 +551,12 @@ def fuse_mertens(
         check_mask(mask, images.shape)
         check_same_device("images", images, "mask", mask)
         mask = mask.expand(b, n, mask.shape[2], h, w)
-    weights = _weights(images, mask, wc, ws, we, sg, gw, arithmetic)
-    out = _blend(images, weights, nl)
-    del weights
+    if torch.is_grad_enabled() and images.requires_grad:
+        weights, reduced, base = _weights(images, mask, wc, ws, we, sg, gw, arithmetic), None, None
+    else:  # the frames' first pyr_down and sum_n w_n x_n come with the weights (two passes less over the frames)
+        weights, reduced, base = _weights(images, mask, wc, ws, we, sg, gw, arithmetic, reduce=True)
+    out = _blend(images, weights, nl, reduced, base)
+    del weights, reduced, base
     if clip:
         out = out.clamp_(0.0, 1.0) if not out.requires_grad else out.clamp(0.0, 1.0)
     return out

@@ -9,8 +9,11 @@ x[i+1]) / 8``, odd outputs ``(x[i] + x[i+1]) / 2``, ``x[-1] = x[1]``, ``x[n] = x
 ``cv2.pyrDown`` / ``cv2.pyrUp`` compute. Laplacian levels are ``G_l - expand(G_{l+1})`` and the coarsest level is
 the Gaussian residual, so :func:`laplacian_collapse` reconstructs the input exactly (up to rounding) for any size.
 
-:func:`laplacian_blend` blends N images with N weight maps level by level (Burt & Adelson 1983, Mertens et al. 2007)
-and keeps only ONE blended pyramid in memory: frames are decomposed and accumulated one after the other.
+:func:`laplacian_blend` blends N images with N weight maps level by level (Burt & Adelson 1983, Mertens et al. 2007).
+Without autograd it runs from coarse to fine: every frame and weight map is reduced once, the coarser levels are
+blended (recursively) into one collapsed image, and each finer level is then written in ONE pass over its rows,
+chunk by chunk in reused cache-sized buffers, adding every frame's Laplacian term while the chunk is in cache (no
+Laplacian level or blended pyramid is ever stored whole). With autograd it works on whole levels, out of place.
 """
 
 from __future__ import annotations
@@ -57,12 +60,15 @@ class _Workspace:
     """Reusable scratch buffers, one flat storage per name viewed to each requested shape.
 
     Large CPU allocations are expensive (fresh pages fault in one by one: an elementwise op into a new 9 MB tensor
-    measured 4x slower than into a reused one), so the blend reuses its buffers across levels and frames. Each name
-    is first requested at its largest size (the finest level), so later views fit."""
+    measured 4x slower than into a reused one), so the blend reuses its buffers across levels and frames. A name
+    requested at a larger size than before gets a new buffer (views handed out earlier keep the old one). ``plans``
+    caches the views a chunked kernel derives from its buffers, per shape (each view costs a Python-level op; a
+    level's chunks mostly share one shape)."""
 
     def __init__(self, device: torch.device, dtype: torch.dtype) -> None:
         self.device, self.dtype = device, dtype
         self._bufs: dict[str, torch.Tensor] = {}
+        self.plans: dict[tuple, tuple] = {}
 
     def get(self, name: str, shape: Sequence[int]) -> torch.Tensor:
         numel = math.prod(shape)
@@ -107,13 +113,19 @@ _CHUNK_ELEMS = 1 << 17
 
 def _down_rows(x: torch.Tensor, c0: int, c1: int, v: torch.Tensor, out: torch.Tensor, fast: bool) -> None:
     """Output rows ``[c0, c1)`` of pyr_down(x) (unscaled, x 256) into ``out`` (.., c1 - c0, mw); ``v`` is a
-    (.., c1 - c0, w + 4) scratch for the vertical pass."""
-    h, w = x.shape[-2:]
-    mw = out.shape[-1]
-    vc = v[..., 2 : w + 2]
+    (.., c1 - c0, >= w + 4) scratch for the vertical pass."""
+    _vertical5(x, c0, c1, v[..., 2 : x.shape[-1] + 2], fast)
+    _pad_columns(v, x.shape[-1])
+    _sum5(out, [v[..., k : k + 2 * out.shape[-1] - 1 : 2] for k in range(5)], fast)
+
+
+def _vertical5(x: torch.Tensor, c0: int, c1: int, vc: torch.Tensor, fast: bool) -> None:
+    """The vertical 5-tap pass of pyr_down rows ``[c0, c1)`` (unscaled) into ``vc`` (.., c1 - c0, w)."""
+    h = x.shape[-2]
     i0, i1 = max(c0, 1), min(c1, (h - 3) // 2 + 1)  # rows whose 5 taps lie inside the image
     if i1 > i0:
-        _sum5(vc[..., i0 - c0 : i1 - c0, :], [x[..., 2 * i0 + k - 2 : 2 * i1 + k - 3 : 2, :] for k in range(5)], fast)
+        dst = vc if (i0, i1) == (c0, c1) else vc[..., i0 - c0 : i1 - c0, :]
+        _sum5(dst, [x[..., 2 * i0 + k - 2 : 2 * i1 + k - 3 : 2, :] for k in range(5)], fast)
     else:
         i0 = i1 = c0
     border = [i for i in range(c0, c1) if not i0 <= i < i1]
@@ -127,71 +139,122 @@ def _down_rows(x: torch.Tensor, c0: int, c1: int, v: torch.Tensor, out: torch.Te
             vc[..., 0 : len(before), :] = edge[..., 0 : len(before), :]
         if len(border) > len(before):
             vc[..., i1 - c0 : c1 - c0, :] = edge[..., len(before) :, :]
-    cols = _reflect_list(w, [-2, -1, w, w + 1])
-    v[..., 0:2] = vc[..., cols[0:2]]
-    v[..., w + 2 : w + 4] = vc[..., cols[2:4]]
-    _sum5(out, [v[..., k : k + 2 * mw - 1 : 2] for k in range(5)], fast)
 
 
-def _down(x: torch.Tensor, ws: _Workspace | None = None, name: str = "d") -> torch.Tensor:
-    """pyr_down without checks; ``x`` (..., H, W). With a workspace: no allocation, chunks of rows, result in
-    buffer ``name`` (valid until the next call with that name); without: fresh tensors, autograd-safe."""
+def _pad_columns(v: torch.Tensor, w: int) -> None:
+    """Reflect-101 columns ``v[..., 0:2]`` and ``v[..., w + 2 : w + 4]`` from ``v[..., 2 : w + 2]``."""
+    for j, col in zip((0, 1, w + 2, w + 3), _reflect_list(w, [-2, -1, w, w + 1])):  # slices, not index lists
+        v[..., j : j + 1] = v[..., col + 2 : col + 3]
+
+
+def _down_rows_ws(x: torch.Tensor, c0: int, c1: int, out: torch.Tensor, ws: _Workspace) -> None:
+    """:func:`_down_rows` in workspace buffers (views cached per shape in ``ws.plans``). The horizontal pass runs on
+    contiguous planes: ``out_j = E_j + 4 O_j + 6 E_{j+1} + 4 O_{j+1} + E_{j+2}`` with ``E_i = v[2 i]``,
+    ``O_i = v[2 i + 1]``, the padded rows read as complex pairs and split by two strided copies (instead of
+    strided operands in every op)."""
+    *lead, _, w = x.shape
+    mw, m = out.shape[-1], c1 - c0
+    key = ("down", tuple(lead), m, w)
+    plan = ws.plans.get(key)
+    if plan is None:
+        wv = w + 4 + (w % 2)  # even: pairs of columns viewed as complex numbers
+        v = ws.get("v", (*lead, m, wv))
+        cols = _reflect_list(w, [-2, -1, w, w + 1])
+        pads = tuple((v[..., j : j + 1], v[..., c + 2 : c + 3]) for j, c in zip((0, 1, w + 2, w + 3), cols))
+        vz = torch.view_as_complex(v.unflatten(-1, (wv // 2, 2)))
+        ev, od = ws.get("de", (*lead, m, mw + 2)), ws.get("do", (*lead, m, mw + 1))
+        plan = (
+            v[..., 2 : w + 2], pads, vz.real[..., : mw + 2], vz.imag[..., : mw + 1], ev, od,
+            ws.get("dt", (*lead, m, mw)), od[..., :mw], od[..., 1:], ev[..., :mw], ev[..., 2:], ev[..., 1 : mw + 1],
+        )
+        ws.plans[key] = plan
+    vc, pads, re, im, ev, od, t, o0, o1, e0, e2, e1 = plan
+    _vertical5(x, c0, c1, vc, True)
+    for dst, src in pads:
+        dst.copy_(src)
+    ev.copy_(re)
+    od.copy_(im)
+    torch.add(o0, o1, out=t)
+    torch.add(e0, e2, out=out).add_(e1, alpha=6.0).add_(t, alpha=4.0)
+
+
+def _down(
+    x: torch.Tensor, ws: _Workspace | None = None, name: str = "d", out: torch.Tensor | None = None
+) -> torch.Tensor:
+    """pyr_down without checks; ``x`` (..., H, W). With a workspace: no allocation, chunks of rows (each scaled
+    while in cache), result in ``out`` or else buffer ``name`` (valid until the next call with that name); without:
+    fresh tensors, autograd-safe."""
     *lead, h, w = x.shape
     mh, mw = (h + 1) // 2, (w + 1) // 2
-    out = _buffer(ws, name, (*lead, mh, mw), x)
+    if out is None:
+        out = _buffer(ws, name, (*lead, mh, mw), x)
     if ws is None:
         _down_rows(x, 0, mh, x.new_empty(*lead, mh, w + 4), out, False)
-    else:
-        per_row = max(1, math.prod(lead) * (w + 4))
-        step = max(1, _CHUNK_ELEMS // per_row)
-        for c0 in range(0, mh, step):
-            c1 = min(mh, c0 + step)
-            _down_rows(x, c0, c1, ws.get("v", (*lead, c1 - c0, w + 4)), out[..., c0:c1, :], True)
-    return out.mul_(1.0 / 256.0)
+        return out.mul_(1.0 / 256.0)
+    step = max(1, _CHUNK_ELEMS // max(1, math.prod(lead) * (w + 5)))
+    for c0 in range(0, mh, step):
+        c1 = min(mh, c0 + step)
+        oc = out[..., c0:c1, :]
+        _down_rows_ws(x, c0, c1, oc, ws)
+        oc.mul_(1.0 / 256.0)
+    return out
 
 
-def _up_apply(x: torch.Tensor, size: Sequence[int], ws: _Workspace, consume, name: str = "u") -> None:
-    """pyr_up(x) x 64 in chunks of output rows: ``consume(r0, r1, u)`` gets rows ``[r0, r1)`` of the expanded
-    image (unscaled, a workspace view valid during the call). Nothing full-size is written: the consumer's
-    operands and the chunk stay in cache."""
+def _up_step(x: torch.Tensor) -> int:
+    """Input rows per chunk of :func:`_up_rows` (the chunk's temporaries stay in cache)."""
+    *lead, _, w = x.shape
+    return max(1, _CHUNK_ELEMS // max(1, math.prod(lead) * 4 * (w + 1)))
+
+
+def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspace, name: str = "u") -> torch.Tensor:
+    """Rows ``[2a, min(2b, H))`` of ``pyr_up(x, size) x 64`` (unscaled) from input rows ``[a, b)`` (plus one
+    neighbour each side): a view of workspace buffer ``name + "x"``, valid until the next call with ``name``.
+    The horizontal pass computes the even / odd output columns as contiguous planes and interleaves them in one
+    vectorised pass (``torch.complex``); the vertical pass then writes whole rows."""
     *lead, h, w = x.shape
     th, tw = size
-    per_row = max(1, math.prod(lead) * 4 * (w + 1))
-    step = max(1, _CHUNK_ELEMS // per_row)
-    lo, hi = (1 if h > 1 else 0), h - 1
-    for a in range(0, h, step):
-        b = min(h, a + step)
-        r0, r1 = 2 * a, min(2 * b, th)
-        if r0 >= r1:
-            break
-        n = b - a
+    n, r = b - a, min(2 * b, th) - 2 * a
+    key = ("up", name, tuple(lead), n, w, r, tw)
+    plan = ws.plans.get(key)
+    if plan is None:
         xp = ws.get(name + "p", (*lead, n + 2, w + 2))
-        if a >= 1 and b <= h - 1:
-            xp[..., :, 1 : w + 1] = x[..., a - 1 : b + 1, :]
-        else:
-            idx = [lo if r < 0 else (hi if r > h - 1 else r) for r in range(a - 1, b + 1)]
-            xp[..., :, 1 : w + 1] = x.index_select(-2, torch.tensor(idx, device=x.device))
         q = 2 if w > 1 else 1
-        xp[..., :, 0:1] = xp[..., :, q : q + 1]
-        xp[..., :, w + 1 : w + 2] = xp[..., :, w : w + 1]
         hx = ws.get(name + "h", (*lead, n + 2, w, 2))
-        le, mm, ri = xp[..., :, :-2], xp[..., :, 1:-1], xp[..., :, 2:]
-        torch.add(le, ri, out=hx[..., 0]).add_(mm, alpha=6.0)
-        torch.add(mm, ri, out=hx[..., 1]).mul_(4.0)
+        even, odd = ws.get(name + "e", (*lead, n + 2, w)), ws.get(name + "o", (*lead, n + 2, w))
         hv = hx.view(*lead, n + 2, 2 * w)
-        top, mid, bot = hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :]
         out = ws.get(name + "x", (*lead, n, 2, 2 * w))
-        torch.add(top, bot, out=out[..., 0, :]).add_(mid, alpha=6.0)
-        torch.add(mid, bot, out=out[..., 1, :]).mul_(4.0)
-        u = out.view(*lead, 2 * n, 2 * w)[..., : r1 - r0, :tw]
-        consume(r0, r1, u)
+        plan = (
+            xp[..., :, 1 : w + 1], xp[..., 1 : n + 1, 1 : w + 1], xp[..., 0:1, 1 : w + 1], xp[..., n + 1 :, 1 : w + 1],
+            xp[..., :, 0:1], xp[..., :, q : q + 1], xp[..., :, w + 1 :], xp[..., :, w : w + 1],
+            xp[..., :, :-2], xp[..., :, 1:-1], xp[..., :, 2:], even, odd, torch.view_as_complex(hx),
+            hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :], out[..., 0, :], out[..., 1, :],
+            out.view(*lead, 2 * n, 2 * w)[..., :r, :tw],
+        )
+        ws.plans[key] = plan
+    rows, inner, top_row, bot_row, pl, pl_src, pr, pr_src, le, mm, ri, even, odd, hz, up, mid, down, oe, oo, u = plan
+    if a >= 1 and b <= h - 1:
+        rows.copy_(x[..., a - 1 : b + 1, :])
+    else:
+        inner.copy_(x[..., a:b, :])
+        top = a - 1 if a >= 1 else (1 if h > 1 else 0)  # x[-1] = x[1]
+        bot = min(b, h - 1)  # x[h] = x[h-1]
+        top_row.copy_(x[..., top : top + 1, :])
+        bot_row.copy_(x[..., bot : bot + 1, :])
+    pl.copy_(pl_src)
+    pr.copy_(pr_src)
+    torch.add(le, ri, out=even).add_(mm, alpha=6.0)
+    torch.add(mm, ri, out=odd).mul_(4.0)
+    torch.complex(even, odd, out=hz)  # interleave: one vectorised pass
+    torch.add(up, down, out=oe).add_(mid, alpha=6.0)
+    torch.add(mid, down, out=oo).mul_(4.0)
+    return u
 
 
-def _up(x: torch.Tensor, size: Sequence[int], ws: _Workspace | None = None, name: str = "u") -> torch.Tensor:
-    """pyr_up without checks and WITHOUT the final 1/64 (callers fold it into their next op)."""
-    fast = ws is not None
+def _up(x: torch.Tensor, size: Sequence[int]) -> torch.Tensor:
+    """pyr_up without checks and WITHOUT the final 1/64 (callers fold it into their next op); whole levels, out of
+    place (autograd-safe; the no-autograd blend uses :func:`_up_rows`)."""
     *lead, h, w = x.shape
-    xp = _buffer(ws, name + "p", (*lead, h + 2, w + 2), x)
+    xp = x.new_empty(*lead, h + 2, w + 2)
     xp[..., 1 : h + 1, 1 : w + 1] = x
     r = 1 if h > 1 else 0
     xp[..., 0:1, 1 : w + 1] = x[..., r : r + 1, :]  # x[-1] = x[1]
@@ -199,24 +262,12 @@ def _up(x: torch.Tensor, size: Sequence[int], ws: _Workspace | None = None, name
     q = 2 if w > 1 else 1
     xp[..., :, 0:1] = xp[..., :, q : q + 1]
     xp[..., :, w + 1 : w + 2] = xp[..., :, w : w + 1]
-    if fast:  # horizontal pass first (strided writes on the small input), then contiguous row interleave
-        hx = ws.get(name + "h", (*lead, h + 2, w, 2))
-        le, mm, ri = xp[..., :, :-2], xp[..., :, 1:-1], xp[..., :, 2:]
-        torch.add(le, ri, out=hx[..., 0]).add_(mm, alpha=6.0)
-        torch.add(mm, ri, out=hx[..., 1]).mul_(4.0)
-        hv = hx.view(*lead, h + 2, 2 * w)
-        top, mid, bot = hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :]
-        out = ws.get(name + "x", (*lead, h, 2, 2 * w))
-        torch.add(top, bot, out=out[..., 0, :]).add_(mid, alpha=6.0)
-        torch.add(mid, bot, out=out[..., 1, :]).mul_(4.0)
-    else:  # autograd: out of place, interleaved by stacking
-        top, mid, bot = xp[..., :-2, :], xp[..., 1:-1, :], xp[..., 2:, :]
-        phases = []
-        for vv in (top + bot + 6.0 * mid, 4.0 * (mid + bot)):
-            le, mm, ri = vv[..., :-2], vv[..., 1:-1], vv[..., 2:]
-            phases.append(torch.stack([le + ri + 6.0 * mm, 4.0 * (mm + ri)], dim=-1))
-        out = torch.stack(phases, dim=-3)
-    out = out.view(*lead, 2 * h, 2 * w)
+    top, mid, bot = xp[..., :-2, :], xp[..., 1:-1, :], xp[..., 2:, :]
+    phases = []
+    for vv in (top + bot + 6.0 * mid, 4.0 * (mid + bot)):
+        le, mm, ri = vv[..., :-2], vv[..., 1:-1], vv[..., 2:]
+        phases.append(torch.stack([le + ri + 6.0 * mm, 4.0 * (mm + ri)], dim=-1))
+    out = torch.stack(phases, dim=-3).view(*lead, 2 * h, 2 * w)
     th, tw = size
     return out if (th, tw) == (2 * h, 2 * w) else out[..., :th, :tw]
 
@@ -428,11 +479,12 @@ def laplacian_blend(
 
     ``(B, N, C, H, W), (B, N, 1 or C, H, W) -> (B, C, H, W)``. Weights are used as given (normalise them over N
     first, e.g. :func:`~torchhdr.fusion.mertens_weights`); with weights summing to one everywhere and all frames
-    equal, the result is that frame. Memory: one blended pyramid (4/3 of an image) plus one frame's Gaussian levels;
-    the frames are decomposed one after the other, never all at once (levels of at most 64 x 64 pixels: all frames
-    together). Without autograd the work runs on chunks of rows in reused buffers (the expanded level is never
-    written whole: each chunk of ``pyr_up(G_{l+1})`` is subtracted and accumulated while in cache); with autograd
-    it runs on whole levels. Computed in float32 (float64 stays float64), returned in the dtype of ``images``.
+    equal, the result is that frame. Without autograd: the reduced frames and weight maps of all N frames (1/3 of
+    the stack's size, all levels together) plus the result; each level is written in one pass over its rows, chunk
+    by chunk in reused buffers, with every frame's term ``(G_l - pyr_up(G_{l+1})) * P_l`` added while the chunk is
+    in cache (nothing full-size but the result is written). With autograd: whole levels, out of place, one blended
+    pyramid plus one frame's Gaussian levels at a time. Computed in float32 (float64 stays float64), returned in
+    the dtype of ``images``.
 
     Args:
         images: stack ``(B, N, C, H, W)`` (any finite values).
@@ -475,44 +527,28 @@ def laplacian_blend(
     return _blend(images, weights, nl)
 
 
-def _lap_into(g: torch.Tensor, p: torch.Tensor, acc: torch.Tensor, first: bool):
-    """Consumer of :func:`_up_apply`: ``acc (=|+=) (g - u / 64) * p`` on the chunk's rows."""
-
-    def consume(r0: int, r1: int, u: torch.Tensor) -> None:
-        lap = torch.add(g[..., r0:r1, :], u, alpha=-1.0 / 64.0, out=u)
-        if first:
-            torch.mul(lap, p[..., r0:r1, :], out=acc[..., r0:r1, :])
-        else:
-            acc[..., r0:r1, :].addcmul_(lap, p[..., r0:r1, :])
-
-    return consume
-
-
-def _add_into(acc: torch.Tensor):
-    """Consumer of :func:`_up_apply`: ``acc += u / 64`` on the chunk's rows (the collapse)."""
-
-    def consume(r0: int, r1: int, u: torch.Tensor) -> None:
-        acc[..., r0:r1, :].add_(u, alpha=1.0 / 64.0)
-
-    return consume
-
-
 #: levels at most this many pixels are processed for all frames at once (saves per-op overhead on tiny tensors)
 _BATCH_PIXELS = 64 * 64
 
 
-def _blend(images: torch.Tensor, weights: torch.Tensor, nl: int) -> torch.Tensor:
-    """laplacian_blend without checks: one blended pyramid, frames accumulated one by one (fine levels), then all
-    frames at once for the coarse levels (small tensors)."""
+def _blend(
+    images: torch.Tensor,
+    weights: torch.Tensor,
+    nl: int,
+    reduced: torch.Tensor | None = None,
+    base: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """laplacian_blend without checks. Without autograd: :func:`_blend_ws` (``reduced``, ``base``: the frames'
+    pyr_down and ``sum_n weights_n images_n`` if already computed, in the work dtype; ``base`` is overwritten).
+    With autograd (whole levels, out of place): one blended pyramid, frames accumulated one by one (fine levels),
+    then all frames at once for the coarse levels (small tensors)."""
     b, n, c, h, w = images.shape
     dt, wk = images.dtype, _work(images.dtype)
     if b == 0:
         return images.new_zeros(0, c, h, w)
-    grad = torch.is_grad_enabled() and (images.requires_grad or weights.requires_grad)
-    ws = None if grad else _Workspace(images.device, wk)
-    sizes = [(h, w)]
-    for _ in range(nl - 1):
-        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
+    if not (torch.is_grad_enabled() and (images.requires_grad or weights.requires_grad)):
+        return _blend_ws(images, weights, nl, _Workspace(images.device, wk), reduced, base).to(dt)
+    sizes = _sizes(h, w, nl)
     split = next((i for i, (hh, ww) in enumerate(sizes) if hh * ww <= _BATCH_PIXELS), nl - 1)
     acc: list[torch.Tensor] = []
     rest_g, rest_p = [], []
@@ -520,41 +556,98 @@ def _blend(images: torch.Tensor, weights: torch.Tensor, nl: int) -> torch.Tensor
         g = images[:, k].to(wk)
         p = weights[:, k].to(wk)
         for lvl in range(split):
-            g_next = _down(g, ws, f"g{lvl % 2}")
-            p_next = _down(p, ws, f"p{lvl % 2}")
-            if ws is not None:
-                if k == 0:
-                    acc.append(g.new_empty(g.shape))
-                _up_apply(g_next, sizes[lvl], ws, _lap_into(g, p, acc[lvl], k == 0))
+            g_next, p_next = _down(g), _down(p)
+            lap = g - _up(g_next, sizes[lvl]) * (1.0 / 64.0)
+            if k == 0:
+                acc.append(lap * p)
             else:
-                lap = g - _up(g_next, sizes[lvl]) * (1.0 / 64.0)
-                if k == 0:
-                    acc.append(lap * p)
-                else:
-                    acc[lvl].addcmul_(lap, p)  # in place on our own buffer (autograd-safe)
+                acc[lvl].addcmul_(lap, p)  # in place on our own buffer (autograd-safe)
             g, p = g_next, p_next
-        rest_g.append(g.clone() if ws is not None else g)  # workspace buffers are reused by the next frame
-        rest_p.append(p.clone() if ws is not None else p)
-    # coarse levels: all frames at once, (B, N, ...) -> (B * N, ...)
-    g = torch.stack(rest_g, dim=1).flatten(0, 1)
-    p = torch.stack(rest_p, dim=1).flatten(0, 1)
+        rest_g.append(g)
+        rest_p.append(p)
+    coarse = _blend_small(torch.stack(rest_g, dim=1), torch.stack(rest_p, dim=1), sizes[split:])
     del rest_g, rest_p
-    for lvl in range(split, nl):
-        if lvl < nl - 1:
+    out = coarse
+    for lvl in range(split - 1, -1, -1):
+        out = acc[lvl].add_(_up(out, sizes[lvl]), alpha=1.0 / 64.0)
+        acc[lvl + 1 :] = []  # free the coarser levels
+    return out.to(dt)
+
+
+def _sizes(h: int, w: int, nl: int) -> list[tuple[int, int]]:
+    sizes = [(h, w)]
+    for _ in range(nl - 1):
+        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
+    return sizes
+
+
+def _blend_small(g: torch.Tensor, p: torch.Tensor, sizes: Sequence[tuple[int, int]]) -> torch.Tensor:
+    """Blend + collapse of small levels ``(B, N, C, h, w)`` (work dtype), all frames at once on whole levels:
+    ``len(sizes)`` levels, ``sizes[0] = (h, w)``."""
+    b, n = g.shape[:2]
+    g, p = g.flatten(0, 1), p.flatten(0, 1)
+    acc: list[torch.Tensor] = []
+    for lvl in range(len(sizes)):
+        if lvl < len(sizes) - 1:
             g_next, p_next = _down(g), _down(p)
             lap = g - _up(g_next, sizes[lvl]) * (1.0 / 64.0)
         else:
             g_next = p_next = None
             lap = g
-        term = (lap.unflatten(0, (b, n)) * p.unflatten(0, (b, n))).sum(dim=1)
-        acc.append(term)
+        acc.append((lap.unflatten(0, (b, n)) * p.unflatten(0, (b, n))).sum(dim=1))
         g, p = g_next, p_next
     out = acc[-1]
-    for lvl in range(nl - 2, -1, -1):
-        if ws is not None:
-            _up_apply(out, sizes[lvl], ws, _add_into(acc[lvl]))
-            out = acc[lvl]
+    for lvl in range(len(sizes) - 2, -1, -1):
+        out = acc[lvl].add_(_up(out, sizes[lvl]), alpha=1.0 / 64.0)
+    return out
+
+
+def _blend_ws(
+    images: torch.Tensor,
+    weights: torch.Tensor,
+    nl: int,
+    ws: _Workspace,
+    reduced: torch.Tensor | None = None,
+    base: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """laplacian_blend without autograd, level by level from coarse to fine, result ``(B, C, H, W)`` in the work
+    dtype. Reduce every frame and weight map once (``G_1``, all frames kept), blend the coarser levels
+    recursively into ``R_1`` (the collapsed blend of levels >= 1), then ONE pass over the full-size rows, chunk by
+    chunk: ``out = up(R_1) + sum_n (G_0,n - up(G_1,n)) P_0,n``. The chunk of ``out`` stays in cache while every
+    frame is added, so each full-size image, weight map and the result are streamed once in that pass (the
+    Laplacian levels and the blended pyramid are never written whole). ``reduced``: ``G_1`` ``(B, N, C, h_1, w_1)``
+    if already computed; ``base``: ``sum_n P_0,n G_0,n`` ``(B, C, H, W)`` if already computed (overwritten with the
+    result; the pass then reads no frame: ``out = base + up(R_1) - sum_n up(G_1,n) P_0,n``). Levels of at most
+    64 x 64 pixels: :func:`_blend_small`."""
+    b, n, c, h, w = images.shape
+    wk = ws.dtype
+    if nl == 1 or h * w <= _BATCH_PIXELS:
+        out = _blend_small(images.to(wk), weights.to(wk), _sizes(h, w, nl))
+        return out if base is None else base.copy_(out)
+    h1, w1 = (h + 1) // 2, (w + 1) // 2
+    g1 = torch.empty(b, n, c, h1, w1, dtype=wk, device=images.device) if reduced is None else reduced
+    p1 = torch.empty(b, n, weights.shape[2], h1, w1, dtype=wk, device=images.device)
+    for k in range(n):
+        if reduced is None:
+            _down(images[:, k].to(wk), ws, out=g1[:, k])
+        _down(weights[:, k].to(wk), ws, out=p1[:, k])
+    r1 = _blend_ws(g1, p1, nl - 1, ws)
+    out = torch.empty(b, c, h, w, dtype=wk, device=images.device) if base is None else base
+    frames = [(g1[:, k], images[:, k], weights[:, k]) for k in range(n)]
+    step = _up_step(g1[:, 0])
+    for a in range(0, h1, step):
+        e = min(h1, a + step)
+        r0, rows = 2 * a, min(2 * e, h) - 2 * a
+        oc = out.narrow(-2, r0, rows)
+        if base is None:
+            torch.mul(_up_rows(r1, a, e, (h, w), ws), 1.0 / 64.0, out=oc)
         else:
-            out = acc[lvl].add_(_up(out, sizes[lvl]), alpha=1.0 / 64.0)
-        acc[lvl + 1] = None  # type: ignore[call-overload]  # free the coarser level
-    return out.to(dt)
+            oc.add_(_up_rows(r1, a, e, (h, w), ws), alpha=1.0 / 64.0)
+        for g1k, xk, pk in frames:
+            up = _up_rows(g1k, a, e, (h, w), ws)
+            if base is None:
+                lap = torch.add(xk.narrow(-2, r0, rows), up, alpha=-1.0 / 64.0, out=up)
+                oc.addcmul_(lap, pk.narrow(-2, r0, rows))
+            else:
+                oc.addcmul_(up, pk.narrow(-2, r0, rows), value=-1.0 / 64.0)
+    return out

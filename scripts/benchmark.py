@@ -7,7 +7,9 @@ Usage::
                                 [--quick] [--json out.json] [--ops calibrate_merge,merge,tonemap,batch]
 
 What is timed (medians of ``--repeats`` runs after one warm-up run; a call slower than ``--single-run-above``
-seconds is timed once and marked "single run"):
+seconds is timed once and marked "single run"). The libraries of a row are timed interleaved: each repeat is a
+round in which every library runs once, in an order that rotates from round to round, so that load drifting on a
+shared machine hits all of them alike instead of biasing their ratio:
 
 * ``calibrate_merge``: torchhdr ``calibrate_debevec(samples=70, sampling="grid")`` + ``merge_debevec`` vs OpenCV
   ``CalibrateDebevec`` (70 grid samples, its defaults) + ``MergeDebevec`` vs colour-hdri
@@ -120,7 +122,7 @@ SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
 ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf", "align_mtb", "align_row_column",
-           "fuse_mertens", "patchmatch", "batch")
+           "fuse_mertens", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -221,7 +223,8 @@ def _torch_op(name: str):
     area = {"calibrate_debevec": "calibration", "calibrate_robertson": "calibration", "merge_debevec": "merge",
             "tonemap_reinhard2002": "tonemap", "tonemap_drago2003": "tonemap", "imf_histogram": "imf",
             "align_mtb": "align",
-            "align_row_column": "align", "fuse_mertens": "fusion", "patchmatch_search": "patchmatch"}[name]
+            "align_row_column": "align", "fuse_mertens": "fusion", "patchmatch_search": "patchmatch",
+            "flow_to_reference": "flow", "merge_flow": "merge", "deghost_sen2012": "deghost"}[name]
     return getattr(importlib.import_module(f"torchhdr.{area}"), name)
 
 
@@ -264,6 +267,8 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
         return _drago_calls(s)
     if op == "patchmatch":
         return _patchmatch_calls(s)
+    if op in ("deghost_flow", "deghost_sen2012"):
+        return _deghost_calls(op, s)
 
     # ---- torchhdr
     needs = {"calibrate_merge": ("calibrate_debevec", "merge_debevec"), "merge": ("merge_debevec",),
@@ -506,6 +511,52 @@ def _patchmatch_calls(s: Scene) -> dict[str, Any]:
     return calls
 
 
+#: the deghost rows run on a centre crop of at most this many pixels per side (1024 x 1024 = 1.05 MP at 4000x3000;
+#: the whole 1024x768 frame at that size): issue 7's target is 3 exposures at 1 MP end to end
+DEGHOST_MAX_SIDE = 1024
+#: flow arguments of the deghost_flow row: those of configs/pipelines/deghost_flow.yaml
+DEGHOST_FLOW_ARGS = {"warps": 5, "fixed_point_iterations": 3, "sor_iterations": 10, "gamma": 0.5}
+
+
+def deghost_crop(s: Scene) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(images, exposure, lut) of stack 0, centre-cropped to at most DEGHOST_MAX_SIDE per side."""
+    imgs = s.t_images[:1]
+    h, w = imgs.shape[-2:]
+    ch, cw = min(h, DEGHOST_MAX_SIDE), min(w, DEGHOST_MAX_SIDE)
+    y0, x0 = (h - ch) // 2, (w - cw) // 2
+    lut = torch.as_tensor(s.lut, dtype=torch.float32).expand(1, 3, -1).contiguous()
+    return imgs[..., y0:y0 + ch, x0:x0 + cw].contiguous(), s.t_exposure[:1], lut
+
+
+def _deghost_calls(op: str, s: Scene) -> dict[str, Any]:
+    """deghost_flow: flow_to_reference (deghost_flow.yaml's arguments) + merge_flow; deghost_sen2012: the whole
+    patch-based reconstruction with its defaults. Stack 0, centre crop (DEGHOST_MAX_SIDE), true response. Absolute
+    seconds: OpenCV and colour-hdri have no deghosting merge."""
+    nothing = lambda: None  # noqa: E731
+    calls: dict[str, Any] = {}
+    imgs, exp, lut = deghost_crop(s)
+    try:
+        if op == "deghost_flow":
+            flow_fn, merge_fn = _torch_op("flow_to_reference"), _torch_op("merge_flow")
+
+            def t_call(_):
+                with torch.inference_mode():
+                    return merge_fn(imgs, exp, lut, flow_fn(imgs, **DEGHOST_FLOW_ARGS))[0]
+        else:
+            sen_fn = _torch_op("deghost_sen2012")
+
+            def t_call(_):
+                with torch.inference_mode():
+                    return sen_fn(imgs, exp, lut)[0]
+    except Exception as exc:
+        calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
+    else:
+        calls["torchhdr"] = (nothing, t_call)
+    calls["opencv"] = "unavailable: OpenCV has no deghosting merge"
+    calls["colour_hdri"] = "unavailable: colour-hdri has no deghosting merge"
+    return calls
+
+
 def _rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
@@ -575,27 +626,55 @@ def _drago_calls(s: Scene) -> dict[str, Any]:
 # timing and quality
 
 
-def time_call(setup: Callable[[], Any], call: Callable[[Any], Any], *, repeats: int, single_run_above: float):
-    """One warm-up call, then the median of ``repeats`` calls (setup untimed). A warm-up slower than
-    ``single_run_above`` seconds is the only measurement ("single run")."""
+def _timed(setup: Callable[[], Any], call: Callable[[Any], Any]) -> tuple[float, Any]:
     gc.collect()
     arg = setup()
     t0 = time.perf_counter()
     out = call(arg)
-    first = time.perf_counter() - t0
+    dt = time.perf_counter() - t0
     del arg
-    if first > single_run_above:
-        return {"ms": first * 1e3, "runs_ms": [first * 1e3], "single_run": True}, out
-    runs = []
-    for _ in range(repeats):
-        del out
-        gc.collect()
-        arg = setup()
-        t0 = time.perf_counter()
-        out = call(arg)
-        runs.append(time.perf_counter() - t0)
-        del arg
-    return {"ms": statistics.median(runs) * 1e3, "runs_ms": [r * 1e3 for r in runs], "single_run": False}, out
+    return dt, out
+
+
+def time_calls(calls: dict[str, tuple[Callable[[], Any], Callable[[Any], Any]]], *, repeats: int,
+               single_run_above: float) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """Time several libraries on the same task INTERLEAVED: one warm-up call each, then ``repeats`` rounds in which
+    every library runs once, the order rotating from round to round; the median per library. On a shared machine
+    the load drifts over seconds, so timing one library's repeats and then the next's would fold that drift into
+    their ratio; interleaving exposes every library to the same conditions. A library whose warm-up takes longer
+    than ``single_run_above`` seconds is measured by that single call ("single run"). Returns per library
+    ``{"ms", "runs_ms", "single_run"}`` (or ``{"error": exception}``) and its last output."""
+    results: dict[str, dict[str, Any]] = {}
+    outs: dict[str, Any] = {}
+    runs: dict[str, list[float]] = {}
+    for lib, (setup, call) in calls.items():
+        try:
+            first, outs[lib] = _timed(setup, call)
+        except Exception as exc:  # noqa: BLE001 - reported in the row
+            results[lib] = {"ms": None, "error": exc}
+            continue
+        if first > single_run_above:
+            results[lib] = {"ms": first * 1e3, "runs_ms": [first * 1e3], "single_run": True}
+        else:
+            runs[lib] = []
+    order = list(runs)
+    for r in range(repeats):
+        for lib in order[r % len(order):] + order[: r % len(order)] if order else []:
+            if lib in results:  # failed in an earlier round
+                continue
+            setup, call = calls[lib]
+            outs.pop(lib, None)
+            try:
+                dt, outs[lib] = _timed(setup, call)
+            except Exception as exc:  # noqa: BLE001
+                results[lib] = {"ms": None, "error": exc}
+                continue
+            runs[lib].append(dt)
+    for lib, rs in runs.items():
+        if lib not in results:
+            results[lib] = {"ms": statistics.median(rs) * 1e3, "runs_ms": [x * 1e3 for x in rs],
+                            "single_run": False}
+    return results, outs
 
 
 def _to_rgb_list(lib: str, out: Any, batch: int) -> list[np.ndarray]:
@@ -653,6 +732,10 @@ def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
         ok = (off[0, 0] == dx) & (off[0, 1] == dy)
         return {"exact_fraction": float(ok[v].double().mean()), "megapixels": h * w / 1e6,
                 "iterations": PM_ITERATIONS}
+    if op in ("deghost_flow", "deghost_sen2012"):  # radiance of the crop
+        arr = out.detach().to("cpu", torch.float64)
+        return {"finite_fraction": float(torch.isfinite(arr).double().mean()),
+                "megapixels": arr.shape[-1] * arr.shape[-2] / 1e6}
     if op == "imf":  # (B, N, C, L) maps: monotone, the reference's is the identity
         lut = out.detach().to("cpu", torch.float64)
         return {"monotone": float(bool((lut[..., 1:] >= lut[..., :-1]).all())), "finite_fraction": 1.0}
@@ -696,6 +779,8 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
         return "ratio_opencv", 0.2  # issue 4 (vs cv2.AlignMTB)
     if op == "fuse_mertens":
         return "ratio_opencv", 0.8  # issue 5, at 1024x768 and 4000x3000 (N = 3)
+    if op == "deghost_sen2012":
+        return "ms", 120_000.0  # issue 7: 3 exposures at 1 MP end to end in <= 120 s (crop: DEGHOST_MAX_SIDE)
     if op.startswith("batch B=") and op != "batch B=1":
         return "scaling_vs_B1", 3.0  # the brief's target for B=4; kept for other --batch values
     return None
@@ -712,6 +797,10 @@ NOTES = {
     "align_mtb": "align_mtb (robust default) vs cv2.AlignMTB grey + calculateShift, shaken frames",
     "align_row_column": "align_row_column (Guthier) vs cv2.AlignMTB grey + calculateShift, shaken frames",
     "fuse_mertens": "fuse_mertens preset opencv vs cv2.MergeMertens defaults; peak extra memory in the JSON",
+    "deghost_flow": f"flow_to_reference (deghost_flow.yaml args) + merge_flow, stack 0 cropped to <= "
+                    f"{DEGHOST_MAX_SIDE}px (no baseline has a deghosting merge)",
+    "deghost_sen2012": f"deghost_sen2012 defaults, 3 exposures, stack 0 cropped to <= {DEGHOST_MAX_SIDE}px (1.05 MP at "
+                       "4000x3000); issue 7: <= 120 s at 1 MP",
     "patchmatch": f"patchmatch_search 7x7 exact SSD, {PM_ITERATIONS} iterations, target = source shifted {PM_SHIFT}, "
                   f"crop <= {PM_MAX_SIDE}px; s_per_iteration_per_mp in the row (no baseline has PatchMatch)",
 }
@@ -828,16 +917,26 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
         op_kind if op_kind != "pipeline" else "batch", "")}
     calls = make_calls(op_kind, s, colour_samples=args.colour_samples)
     probes = [parallel_probe(args.threads)]
+    runnable = {lib: c for lib, c in calls.items() if not isinstance(c, str)}
+    timed, outs = time_calls(runnable, repeats=args.repeats, single_run_above=args.single_run_above)
     for lib in LIBS:
         c = calls[lib]
         if isinstance(c, str):
             row[lib] = {"ms": None, "error": c}
             continue
-        setup, call = c
+        res = timed[lib]
+        if isinstance(res.get("error"), BaseException):
+            exc = res["error"]
+            if args.verbose:
+                traceback.print_exception(exc)
+            row[lib] = {"ms": None, "error": f"{type(exc).__name__}: {exc}"}
+            outs.pop(lib, None)
+            continue
+        out = outs.pop(lib)
         try:
-            res, out = time_call(setup, call, repeats=args.repeats, single_run_above=args.single_run_above)
             if op_kind == "fuse_mertens":  # issue 5 has a memory target: one extra, untimed call
                 del out
+                setup, call = c
                 res["peak_extra_mb"] = peak_extra_mb(setup, call)
                 out = call(setup())
             try:

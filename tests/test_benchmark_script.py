@@ -101,7 +101,8 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
     rows = data["rows"]
     sizes = data["args"]["sizes"]
     expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf",
-                                      "align_mtb", "align_row_column", "fuse_mertens", "patchmatch") for size in sizes}
+                                      "align_mtb", "align_row_column", "fuse_mertens", "patchmatch", "deghost_flow",
+                                      "deghost_sen2012") for size in sizes}
     expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
                                                             data["args"]["batch_size"])}
     assert {(r["op"], r["size"]) for r in rows} == expected
@@ -120,6 +121,12 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
             if r["op"] == "patchmatch" and lib != "torchhdr":  # no baseline has PatchMatch
                 assert res["ms"] is None and "no PatchMatch" in res["error"]
                 continue
+            if r["op"].startswith("deghost_") and lib != "torchhdr":  # no baseline has a deghosting merge
+                assert res["ms"] is None and "no deghosting" in res["error"]
+                continue
+            if r["op"].startswith("deghost_"):  # finite radiance of the (whole, at quick size) crop
+                assert res["quality"]["finite_fraction"] == 1.0
+                assert res["quality"]["megapixels"] == pytest.approx(256 * 192 / 1e6)
             if r["op"] == "tonemap_drago" and lib == "colour_hdri":  # colour-hdri has no Drago operator
                 assert res["ms"] is None and "no Drago" in res["error"]
                 continue

@@ -16,7 +16,7 @@ from ..core.registry import HDROp, OpSpec, lookup_op, registered_ops, validate_k
 __all__ = ["list_ops", "get_op", "build_op", "describe_op", "OpSpec"]
 
 #: op areas whose import registers ops
-OP_AREAS = ("align", "flow", "calibration", "imf", "merge", "fusion", "tonemap", "patchmatch")
+OP_AREAS = ("align", "flow", "calibration", "imf", "merge", "fusion", "tonemap", "patchmatch", "deghost")
 
 
 def _load_all() -> None:

@@ -23,11 +23,13 @@ def memorial(data_dir) -> pathlib.Path:
     return p
 
 
-def _small_stack(folder: pathlib.Path, seed: int = 0, size=(24, 32)) -> pathlib.Path:
+def _write_stack(folder: pathlib.Path, seed: int = 0, size=(24, 32), moving_objects: int = 0):
+    """A synthetic stack written as 8-bit PNGs + stack.yaml; returns the SyntheticStack."""
     from torchhdr.io import write_image
     from torchhdr.testing import synthetic_stack
 
-    s = synthetic_stack(height=size[0], width=size[1], generator=torch.Generator().manual_seed(seed))
+    s = synthetic_stack(height=size[0], width=size[1], moving_objects=moving_objects,
+                        generator=torch.Generator().manual_seed(seed))
     folder.mkdir(parents=True)
     names = []
     for n in range(s.images.shape[1]):
@@ -35,6 +37,11 @@ def _small_stack(folder: pathlib.Path, seed: int = 0, size=(24, 32)) -> pathlib.
         write_image(folder / names[-1], s.images[0, n], bits=8)
     (folder / "stack.yaml").write_text(yaml.safe_dump({"images": names,
                                                        "exposure_times": s.exposure[0].tolist()}))
+    return s
+
+
+def _small_stack(folder: pathlib.Path, seed: int = 0, size=(24, 32)) -> pathlib.Path:
+    _write_stack(folder, seed, size)
     return folder
 
 
@@ -234,27 +241,12 @@ def test_run_save_weights_writes_one_map_per_frame(tmp_path):
                  "--save", "weights"]) == 2  # no merge to take weights from: a user error
 
 
-def _dynamic_stack(folder: pathlib.Path, seed: int = 0, size=(48, 64)):
-    from torchhdr.io import write_image
-    from torchhdr.testing import synthetic_stack
-
-    s = synthetic_stack(height=size[0], width=size[1], moving_objects=2, generator=seed)
-    folder.mkdir(parents=True)
-    names = []
-    for n in range(s.images.shape[1]):
-        names.append(f"f{n}.png")
-        write_image(folder / names[-1], s.images[0, n], bits=8)
-    (folder / "stack.yaml").write_text(yaml.safe_dump({"images": names,
-                                                       "exposure_times": s.exposure[0].tolist()}))
-    return s
-
-
 def test_run_deghost_flow_saves_flow_and_aligned_frames(tmp_path):
     """deghost_flow runs end to end; --save flow writes one colour map per frame (the reference's is flat white:
     zero flow), --save aligned one frame per exposure; both listed in run.json."""
     from torchhdr.flow import flow_to_color
 
-    s = _dynamic_stack(tmp_path / "d")
+    s = _write_stack(tmp_path / "d", size=(48, 64), moving_objects=2)
     out = tmp_path / "out"
     rc = main(["run", "deghost_flow", str(tmp_path / "d"), "--out", str(out), "--quiet", "--save", "flow",
                "--save", "aligned", "--set", "steps.3.args.warps=1", "--set", "steps.3.args.sor_iterations=2"])

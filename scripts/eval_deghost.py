@@ -46,12 +46,12 @@ import torch
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from torchhdr.align import align_mtb, warp  # noqa: E402
-from torchhdr.flow import flow_to_reference  # noqa: E402
-from torchhdr.merge import merge_debevec, merge_flow  # noqa: E402
-from torchhdr.metrics import psnr_l, psnr_mu  # noqa: E402
-from torchhdr.testing import synthetic_stack  # noqa: E402
-from torchhdr.testing.responses import response_dorf, response_gamma  # noqa: E402
+from torchhdr.align import align_mtb, warp
+from torchhdr.flow import flow_to_reference
+from torchhdr.merge import merge_debevec, merge_flow
+from torchhdr.metrics import psnr_l, psnr_mu
+from torchhdr.testing import synthetic_stack
+from torchhdr.testing.responses import response_dorf, response_gamma
 
 DORF = ROOT.parent / "shared" / "data" / "crf" / "dorf" / "dorf_201_curves.npz"
 
@@ -147,7 +147,7 @@ def evaluate(s, rad: torch.Tensor, border: int) -> dict:
     inner[..., border:h - border, border:w - border] = True
     moving = (~s.masks.all(dim=1)) & inner
     static = (~moving) & inner
-    ex = lambda m: m.expand(b, c, h, w)  # noqa: E731
+    ex = lambda m: m.expand(b, c, h, w)
     return {
         "psnr_mu": float(psnr_mu(est, truth, mask=ex(inner))[0]),
         "psnr_mu_moving": float(psnr_mu(est, truth, mask=ex(moving))[0]) if bool(moving.any()) else float("nan"),

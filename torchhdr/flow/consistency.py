@@ -12,7 +12,14 @@ from __future__ import annotations
 
 import torch
 
-from ..core.checks import check_float, check_int, check_positive, check_same_device, check_stack, check_tensor
+from ..core.checks import (
+    check_float,
+    check_int,
+    check_positive,
+    check_same_device,
+    check_stack,
+    check_tensor,
+)
 from ..core.errors import ShapeError
 from ..core.registry import HDROp, register_op
 from .utils import forward_backward_consistency

@@ -42,6 +42,7 @@ from ..core.checks import (
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
+from ..imf.reexpose import _resolve_reference
 from ._engine import check_merge_inputs
 from .weights import MERGE_WEIGHTS, merge_weights, response_at, weight_floor
 
@@ -147,11 +148,8 @@ def merge_flow(
     """
     _check_args(reference, weights, sigma_max, fill, estimator)
     lut, mask = check_merge_inputs(images, exposure, response, mask, weights, "channel")
-    b, n, c, h, w = images.shape
-    ref = (reference if reference is not None else n // 2)
-    if not -n <= ref < n:
-        raise ConfigError(f"reference: expected an index in [{-n}, {n - 1}] for N = {n} frames, got {reference}")
-    ref %= n
+    b, n, _, h, w = images.shape
+    ref = _resolve_reference(reference, n)
     if flow is not None:
         check_tensor(flow, "flow")
         check_float(flow, "flow")
@@ -159,7 +157,9 @@ def merge_flow(
             raise ShapeError(f"flow: expected (B, N, 2, H, W) = ({b}, {n}, 2, {h}, {w}), got {tuple(flow.shape)}")
         check_same_device("images", images, "flow", flow)
         check_finite(flow.detach(), "flow")
-    from ..align.warp import warp_flow  # here, not at import: align imports calibration, which imports merge
+    from ..align.warp import (
+        warp_flow,  # here, not at import: align imports calibration, which imports merge
+    )
 
     dt = accum_dtype(images.dtype)
     z = images.to(dt)

@@ -44,12 +44,14 @@ import sys
 import torch
 
 from ..core.checks import (
+    _INT_VIEW,
     check_choice,
     check_float,
     check_int,
     check_ndim,
     check_positive,
     check_stack,
+    float_bits,
     value_checks_enabled,
 )
 from ..core.errors import ConfigError
@@ -71,6 +73,18 @@ _M1 = 0x5555555555555555
 _M2 = 0x3333333333333333
 _M4 = 0x0F0F0F0F0F0F0F0F
 _H01 = 0x0101010101010101
+_CONSTS: dict[tuple[int, str], torch.Tensor] = {}
+
+
+def _word(value: int, like: torch.Tensor) -> torch.Tensor:
+    """``value`` as a 0-dim int64 tensor on ``like``'s device: ``x & tensor`` runs the vectorised kernel where ``x &
+    <large Python int>`` takes a scalar path about 4x slower on CPU (measured with torch 2.13)."""
+    key = (value, str(like.device))
+    c = _CONSTS.get(key)
+    if c is None:
+        with torch.inference_mode(False):  # a normal tensor: usable inside and outside inference mode
+            c = _CONSTS[key] = torch.tensor(value, dtype=torch.int64, device=like.device)
+    return c
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -109,37 +123,62 @@ def mtb_grey(images: torch.Tensor, *, method: str = "robust") -> torch.Tensor:
 _CHUNK_BYTES = 1 << 19
 
 
-def _checked_grey(images: torch.Tensor, method: str) -> torch.Tensor:
-    """:func:`~torchhdr.core.checks.check_stack` and :func:`_grey` in one pass over the input.
-
-    On CPU, a contiguous stack is read in blocks of rows: each block's ``aminmax`` (the value check: finite, in
-    [0, 1]) and its grey conversion run while the block is in cache, so the float input is read from memory once
-    instead of twice. The check is the same as ``check_stack`` (min / max of every value; NaN propagates); on
-    failure ``check_stack`` runs to raise its detailed error. Elsewhere: ``check_stack`` then :func:`_grey`.
-    """
+def _checked_pass(images: torch.Tensor, visit) -> bool:
+    """The input value check of :func:`~torchhdr.core.checks.check_stack` (finite, in [0, 1]) in one read of a
+    contiguous CPU stack, in blocks of whole rows of about ``_CHUNK_BYTES``, calling ``visit(m, y0, y1, block)``
+    with each block ``(C, y1 - y0, W)`` of frame ``m`` (of ``B N``) while it is in cache. Returns False, having
+    run nothing, where the fast path does not apply (not CPU, not contiguous, small, checks disabled): the caller
+    then runs ``check_stack`` and its own full computation. On bad values ``check_stack`` raises its detailed
+    error after the pass. The min / max are taken per contiguous channel run (NaN propagates)."""
     check_float(images, "images")
     check_ndim(images, 5, "images", "(B, N, C, H, W)")
     b, n, c, h, w = images.shape
     row_bytes = b * n * c * w * images.element_size()
     if (images.device.type != "cpu" or not value_checks_enabled() or not images.is_contiguous()
             or n < 1 or row_bytes * h < 8 * _CHUNK_BYTES):
-        check_stack(images)
-        return _grey(images, method)
+        return False
     frames = images.reshape(b * n, c, h * w)  # each channel plane of each frame is contiguous
-    size = max(w, (_CHUNK_BYTES // (c * images.element_size())) // w * w)  # whole rows per block
-    out = torch.empty(b * n, h * w, dtype=torch.uint8)
+    bits = frames.view(_INT_VIEW[images.dtype]) if images.dtype in _INT_VIEW else None
+    rows = max(1, (_CHUNK_BYTES // (c * images.element_size())) // w)
     lows, highs = [], []
     for m in range(b * n):
-        for y in range(0, h * w, size):
-            block = frames[m, :, y : y + size]  # (C, L): C contiguous runs
+        for y in range(0, h, rows):
+            y1 = min(h, y + rows)
+            block = frames[m, :, y * w : y1 * w]  # (C, L): C contiguous runs
+            scan = block if bits is None else bits[m, :, y * w : y1 * w]
             for ch in range(c):  # contiguous scans: aminmax of a strided block is several times slower
-                lo, hi = torch.aminmax(block[ch])
+                lo, hi = torch.aminmax(scan[ch])
                 lows.append(lo)
                 highs.append(hi)
-            out[m, y : y + size] = _grey(block.unsqueeze(0).unsqueeze(0).unsqueeze(-2), method).reshape(-1)
-    lo, hi = torch.stack(lows).min().item(), torch.stack(highs).max().item()  # NaN propagates
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo >= 0.0 and hi <= 1.0):
-        check_stack(images)  # raises the detailed ValueRangeError
+            visit(m, y, y1, block.view(c, y1 - y, w))
+    lo, hi = torch.stack(lows).min().item(), torch.stack(highs).max().item()  # NaN propagates (floats)
+    if bits is not None:  # bit patterns: [0, bits(1.0)] is exactly the finite values in [0, 1] (-0.0 aside)
+        ok = lo >= 0 and hi <= float_bits(1.0, images.dtype)
+    else:
+        ok = math.isfinite(lo) and math.isfinite(hi) and lo >= 0.0 and hi <= 1.0
+    if not ok:
+        check_stack(images)  # raises the detailed ValueRangeError (or passes: -0.0)
+    return True
+
+
+def _checked_grey(images: torch.Tensor, method: str) -> torch.Tensor:
+    """:func:`~torchhdr.core.checks.check_stack` and :func:`_grey` in one pass over the input.
+
+    On CPU, a contiguous stack is read in blocks of rows (:func:`_checked_pass`): each block's ``aminmax`` (the
+    value check) and its grey conversion run while the block is in cache, so the float input is read from memory
+    once instead of twice. Elsewhere: ``check_stack`` then :func:`_grey`.
+    """
+    check_float(images, "images")
+    check_ndim(images, 5, "images", "(B, N, C, H, W)")
+    b, n, _, h, w = images.shape
+    out = torch.empty(b * n, h, w, dtype=torch.uint8)
+
+    def grey(m: int, y0: int, y1: int, block: torch.Tensor) -> None:
+        out[m, y0:y1] = _grey(block.unsqueeze(0).unsqueeze(0), method)[0, 0]
+
+    if not _checked_pass(images, grey):
+        check_stack(images)
+        return _grey(images, method)
     return out.reshape(b, n, h, w)
 
 
@@ -228,6 +267,39 @@ def _threshold(g: torch.Tensor, med: torch.Tensor, exclude: int) -> tuple[torch.
     return tb, eb
 
 
+#: CPU: frames of at least this many pixels are thresholded one by one with scalar bounds (see _threshold_words)
+_SCALAR_THRESHOLD_PIXELS = 1 << 14
+
+
+def _threshold_words(g: torch.Tensor, med: torch.Tensor, exclude: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Packed (:func:`_pack`) threshold and exclusion bitmaps of :func:`_threshold`: ``(M, H, W) -> (M, H, K)``.
+
+    On CPU, large frames take the bit as arithmetic on uint8 with the frame's levels as scalars, ``g > m`` being
+    ``clamp(g, m, m + 1) - m`` and ``g`` outside ``[lo, hi]`` being ``clamp((g - lo) mod 256, r, r + 1) - r``
+    (``r = hi - lo``): vectorised uint8 kernels, several times faster than uint8 comparisons with a broadcast
+    level. Same bits as ``_pack(*_threshold(g, med, exclude))``.
+    """
+    h, w = g.shape[-2:]
+    if (g.device.type != "cpu" or h * w < _SCALAR_THRESHOLD_PIXELS
+            or (exclude == 0 and bool((med > 255).any()))):
+        tb, eb = _threshold(g, med, exclude)
+        return _pack(tb), _pack(eb)
+    tb, eb = torch.empty_like(g), torch.empty_like(g)
+    for i, level in enumerate(med.reshape(-1).tolist()):
+        t = min(level, 255)
+        lo, hi = max(0, min(level - exclude, 255)), min(level + exclude, 255)
+        if t >= 255:  # nothing lies above 255
+            tb[i].zero_()
+        else:
+            torch.clamp(g[i], t, t + 1, out=tb[i]).sub_(t)
+        r = hi - lo
+        if r >= 255:  # the band covers every level
+            eb[i].zero_()
+        else:
+            torch.sub(g[i], lo, out=eb[i]).clamp_(r, r + 1).sub_(r)
+    return _pack(tb.view(torch.bool)), _pack(eb.view(torch.bool))
+
+
 def _bitmaps(g: torch.Tensor, exclude: int, method: str) -> tuple[torch.Tensor, torch.Tensor]:
     return _threshold(g, _medians(g, method), exclude)
 
@@ -314,9 +386,10 @@ def _bytes_to_words(byte: torch.Tensor) -> torch.Tensor:  # pragma: no cover - b
 def _popcount_sum(x: torch.Tensor) -> torch.Tensor:
     """Number of set bits of int64 words summed over the last two dims: ``(..., H, K) -> (...)`` int64 (SWAR:
     bit pairs, nibbles, bytes, then one multiply gathers the byte counts)."""
-    x = x - ((x >> 1) & _M1)
-    x = (x & _M2) + ((x >> 2) & _M2)
-    x = (x + (x >> 4)) & _M4
+    m1, m2, m4 = _word(_M1, x), _word(_M2, x), _word(_M4, x)
+    x = x - ((x >> 1) & m1)
+    x = (x & m2) + ((x >> 2) & m2)
+    x = (x + (x >> 4)) & m4
     x = (x * _H01) >> 56
     return x.sum(dim=(-2, -1))
 
@@ -366,11 +439,11 @@ def _shift_small(words: torch.Tensor, dx: int, dy: int) -> torch.Tensor:
         dst.copy_(src)
     elif dx > 0:
         torch.bitwise_left_shift(src, dx, out=dst)
-        dst[..., 1:] |= (src[..., :-1] >> (64 - dx)) & ((1 << dx) - 1)
+        dst[..., 1:] |= (src[..., :-1] >> (64 - dx)) & _word((1 << dx) - 1, src)
     else:
         s = -dx
         torch.bitwise_right_shift(src, s, out=dst)
-        dst &= (1 << (64 - s)) - 1  # logical shift
+        dst &= _word((1 << (64 - s)) - 1, src)  # logical shift
         dst[..., :-1] |= src[..., 1:] << (64 - s)
     return out
 
@@ -472,8 +545,8 @@ def _inside(m: int, h: int, w: int, device: torch.device) -> torch.Tensor:
 
 def _packed_frames(g: torch.Tensor, exclude: int, method: str) -> tuple[torch.Tensor, ...]:
     """Packed (threshold, exclusion, inside) bitmaps of the frames ``g`` ``(M, H, W)``."""
-    tb, eb = _bitmaps(g, exclude, method)
-    return _pack(tb), _pack(eb), _inside(*g.shape, g.device)
+    tb, eb = _threshold_words(g, _medians(g, method), exclude)
+    return tb, eb, _inside(*g.shape, g.device)
 
 
 def _select(words: tuple[torch.Tensor, ...], idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -544,8 +617,8 @@ def _overlap_words(g_ref, g_mov, base: torch.Tensor, exclude: int):
     ``(M, 2)``), each frame thresholded at its median over the overlap."""
     out = []
     for g, moving in ((g_ref, False), (g_mov, True)):
-        tb, eb = _threshold(g, _overlap_medians(g, base, moving), exclude)
-        out.append((_pack(tb), _pack(eb), _inside(*g.shape, g.device)))
+        tb, eb = _threshold_words(g, _overlap_medians(g, base, moving), exclude)
+        out.append((tb, eb, _inside(*g.shape, g.device)))
     return out[0], out[1]
 
 
@@ -560,6 +633,55 @@ def _unique_words(g: torch.Tensor, exclude: int, i_a: torch.Tensor, i_b: torch.T
     # every frame used (sorted unique indices 0..M-1): no copy of the level
     words = _packed_frames(g if uniq.shape[0] == g.shape[0] else g.index_select(0, uniq), exclude, "robust")
     return _select(words, inv[: i_a.shape[0]]), _select(words, inv[i_a.shape[0] :])
+
+
+def _sampled_counts(g: torch.Tensor, i_ref: torch.Tensor, i_mov: torch.Tensor, base: torch.Tensor,
+                    moves: list[tuple[int, int]], exclude: int, step: int) -> tuple[torch.Tensor, ...]:
+    """The counts of ``_errors_local(ref, mov, base, moves, True, step)`` for the frames ``g[i_ref]`` /
+    ``g[i_mov]`` of a level ``(F, H, W)`` uint8, with bitmaps made only for the rows that are compared.
+
+    The reference is compared on every ``step``-th row; for a move ``(dx, dy)`` those rows meet the moving frame's
+    rows ``y - base_y - dy``. Those few rows are gathered from the grey level, thresholded at their frame's (full)
+    median and packed, and only the horizontal part of the shift is applied to the packed words, so a level of
+    ``H W`` pixels costs ``O(H W / step)`` (plus its histograms) instead of thresholding, packing and shifting the
+    whole frames. Worth it when ``step`` exceeds the number of distinct ``dy`` (rows are not shared).
+    """
+    h, w = g.shape[-2:]
+    m = i_ref.shape[0]
+    dev = g.device
+    uniq = torch.unique(torch.cat([i_ref, i_mov]))
+    med = torch.empty(g.shape[0], dtype=torch.int64, device=dev)
+    med[uniq] = _medians(g if uniq.shape[0] == g.shape[0] else g.index_select(0, uniq), "robust")
+    flat = g.reshape(-1, w)  # (F H, W): whole rows are gathered (row copies, not per-pixel indexing)
+    ys = torch.arange(0, h, step, device=dev)
+    ns = ys.shape[0]
+    # reference rows: each distinct reference frame once
+    u_ref, inv_ref = torch.unique(i_ref, return_inverse=True)
+    r = flat.index_select(0, (u_ref.unsqueeze(1) * h + ys).reshape(-1)).reshape(-1, ns, w)
+    rt, re = (x.index_select(0, inv_ref) for x in _threshold_words(r, med[u_ref], exclude))  # (M, ns, K)
+    # moving rows met by the compared rows, for every distinct dy at once: (M, D, ns)
+    dys = sorted({d for _, d in moves})
+    src = ys.reshape(1, 1, -1) - base[:, 1].reshape(-1, 1, 1) - torch.tensor(dys, device=dev).reshape(1, -1, 1)
+    ok = ((src >= 0) & (src < h)).unsqueeze(-1)  # (M, D, ns, 1)
+    r = flat.index_select(0, (i_mov.reshape(-1, 1, 1) * h + src.clamp(0, h - 1)).reshape(-1))
+    k = rt.shape[-1]
+    mt, me = (x.reshape(m, len(dys), ns, k) * ok  # 0 words on rows outside the frame
+              for x in _threshold_words(r.reshape(m, -1, w), med[i_mov], exclude))
+    row = _pack(torch.ones(1, 1, w, dtype=torch.bool, device=dev))  # (1, 1, K): the pixels inside a row
+    inside = row.expand(m, ns, k).unsqueeze(1) * ok
+    out: dict[tuple[int, int], tuple[torch.Tensor, ...]] = {}
+    for j, dy in enumerate(dys):
+        dxs = [dx for dx, d in moves if d == dy]
+        sx = base[:, :1].unsqueeze(1) + torch.tensor(dxs, dtype=base.dtype, device=dev).reshape(1, -1, 1)
+        shifts = torch.cat([sx, torch.zeros_like(sx)], dim=-1)  # (M, Q, 2): horizontal only
+        st, se, si = (_shift_words(x[:, j], shifts) for x in (mt, me, inside))  # (M, Q, ns, K)
+        diff = st ^ rt.unsqueeze(1)
+        se &= re.unsqueeze(1)
+        si &= row
+        counts = (_popcount_sum(diff & se), _popcount_sum(se), _popcount_sum(diff & si), _popcount_sum(si))
+        for q, dx in enumerate(dxs):
+            out[(dx, dy)] = tuple(c[:, q] for c in counts)
+    return tuple(torch.stack([out[mv][i] for mv in moves], dim=1) for i in range(4))
 
 
 def _search_robust(pyr: list[torch.Tensor], i_ref, i_mov, centre: torch.Tensor, exclude: int, max_shift: int,
@@ -597,12 +719,15 @@ def _search_robust(pyr: list[torch.Tensor], i_ref, i_mov, centre: torch.Tensor, 
         moves = _NINE_CENTRE if level < top else _LOCAL_TOP
         hyp_ref = i_ref.repeat_interleave(kk)
         hyp_mov = i_mov.repeat_interleave(kk)
+        step = _row_step(lh * lw)
         if overlap_medians:
             ref, mov = _overlap_words(g.index_select(0, hyp_ref), g.index_select(0, hyp_mov), base, exclude)
+            counts = _errors_local(ref, mov, base, moves, True, step)
+        elif step > len({d for _, d in moves}):  # large level: bitmaps of the compared rows only
+            counts = _sampled_counts(g, hyp_ref, hyp_mov, base, moves, exclude, step)
         else:
             ref, mov = _unique_words(g, exclude, hyp_ref, hyp_mov)
-        step = _row_step(lh * lw)
-        counts = _errors_local(ref, mov, base, moves, True, step)
+            counts = _errors_local(ref, mov, base, moves, True, step)
         frac = _robust_score(counts, _min_valid(lh * lw // step)).reshape(m, kk, len(moves))
         best = frac.argmin(dim=2)  # centre first: ties keep the current shift
         offs = torch.tensor(moves, dtype=torch.long, device=dev)

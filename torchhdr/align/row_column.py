@@ -72,11 +72,34 @@ def _levels(med: torch.Tensor, exclude: int) -> tuple[torch.Tensor, torch.Tensor
 
 def _axis_counts(g: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, dim: int) -> torch.Tensor:
     """White (``g > hi``) and black (``g < lo``) counts of ``g`` ``(M, H, W)`` uint8 summed over ``dim``:
-    ``(M, 2, W)`` for ``dim=1``, ``(M, 2, H)`` for ``dim=2``, float64 (exact integer counts)."""
-    acc = torch.int16 if dim == 1 and g.shape[1] < (1 << 15) else torch.int32  # column sums of uint8 bytes
-    white = (g > hi).view(torch.uint8).sum(dim=dim, dtype=acc)
-    black = (g < lo).view(torch.uint8).sum(dim=dim, dtype=acc)
-    return torch.stack([white, black], dim=1).to(torch.float64)
+    ``(M, 2, W)`` for ``dim=1``, ``(M, 2, H)`` for ``dim=2``, float64 (exact integer counts). On CPU the 0 / 1
+    bytes come from uint8 arithmetic with scalar levels (``clamp(g, hi, hi + 1) - hi``, ``lo - clamp(g, lo - 1,
+    lo)``), several times faster than uint8 comparisons with a broadcast level."""
+    acc = torch.int32
+    if g.device.type == "cpu" and g.shape[0] <= 64:
+        white, black = torch.empty_like(g), torch.empty_like(g)
+        for i, (h_, l_) in enumerate(zip(hi.reshape(-1).tolist(), lo.reshape(-1).tolist())):
+            if h_ >= 255:
+                white[i].zero_()
+            else:
+                torch.clamp(g[i], h_, h_ + 1, out=white[i]).sub_(h_)
+            if l_ <= 0:
+                black[i].zero_()
+            else:
+                torch.clamp(g[i], l_ - 1, l_, out=black[i]).neg_().add_(l_)  # uint8: l - clamp, 0 or 1
+    else:
+        white, black = (g > hi).view(torch.uint8), (g < lo).view(torch.uint8)
+    return torch.stack([_byte_sum(white, dim, acc), _byte_sum(black, dim, acc)], dim=1).to(torch.float64)
+
+
+def _byte_sum(x: torch.Tensor, dim: int, acc: torch.dtype) -> torch.Tensor:
+    """Sum of 0 / 1 bytes ``x`` ``(M, H, W)`` over ``dim``. Column sums (``dim=1``) add groups of 255 rows in
+    uint8 (exact: at most 255 per group; no widening copy of the bytes), then the group sums in ``acc``."""
+    if dim != 1:
+        return x.sum(dim=dim, dtype=acc)
+    parts = [x[:, i : i + 255].sum(dim=1, dtype=torch.uint8).to(torch.int32) for i in range(0, x.shape[1], 255)]
+    total = torch.stack(parts).sum(dim=0) if parts else x.new_zeros(x.shape[0], x.shape[2], dtype=torch.int32)
+    return total
 
 
 def _histograms(g: torch.Tensor, exclude: int, med: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:

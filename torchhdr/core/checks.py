@@ -126,6 +126,29 @@ def _scan(x: torch.Tensor) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+#: float dtype -> integer dtype of the same width (bit patterns of non-negative floats order as the floats do)
+_INT_VIEW = {torch.float32: torch.int32, torch.float64: torch.int64, torch.float16: torch.int16,
+             torch.bfloat16: torch.int16}
+
+
+def float_bits(value: float, dtype: torch.dtype) -> int:
+    """The bit pattern of ``value`` in ``dtype`` as a signed integer (see :func:`in_unit_bits`)."""
+    return int(torch.tensor(value, dtype=dtype).view(_INT_VIEW[dtype]))
+
+
+def in_unit_bits(x: torch.Tensor, high: float = 1.0) -> bool | None:
+    """Fast exact test of "every value is finite and in ``[0, high]``" (``high`` finite, > 0) on the bit patterns:
+    non-negative floats order as their bits read as signed integers, and every negative value, ``-0.0``, NaN and
+    Inf falls outside ``[0, bits(high)]``. One integer ``aminmax`` (a cheaper kernel than the float one, which
+    must propagate NaN). True: all values pass; False: some may not (``-0.0`` too: let the float scan decide);
+    None: not applicable (dtype, layout)."""
+    idt = _INT_VIEW.get(x.dtype)
+    if idt is None or not x.is_contiguous() or not x.numel():
+        return None
+    lo, hi = torch.stack(torch.aminmax(x.detach().view(idt))).tolist()
+    return lo >= 0 and hi <= float_bits(high, x.dtype)
+
+
 def check_values(
     x: torch.Tensor, name: str, low: float | None = None, high: float | None = None
 ) -> torch.Tensor:
@@ -136,6 +159,8 @@ def check_values(
     """
     if not _VALUE_CHECKS or not x.numel():
         return x
+    if low == 0.0 and high is not None and 0.0 < high < float("inf") and in_unit_bits(x, high):
+        return x  # the common LDR case, on the bit patterns
     lo, hi = _scan(x)
     finite = lo == lo and hi == hi and abs(lo) != float("inf") and abs(hi) != float("inf")
     if not finite:

@@ -113,3 +113,23 @@ def test_check_stack_one_pass_scan_reports_like_the_full_checks():
             checks.check_stack(y)
         with checks.value_checks(False):
             checks.check_stack(y)  # value checks switched off
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("value", [0.0, 1.0, 0.5, -0.0, 1e-45, -1e-30, 1.0001, -0.5, 2.0, float("nan"), float("inf"),
+                                   float("-inf")])
+def test_unit_bits_check_agrees_with_float_comparisons(dtype, value):
+    from torchhdr.core.checks import check_stack, in_unit_bits
+
+    x = torch.full((1, 1, 1, 3, 3), 0.25, dtype=dtype)
+    x[..., 1, 2] = value
+    valid = bool(torch.isfinite(x).all() and (x >= 0).all() and (x <= 1).all())
+    fast = in_unit_bits(x)
+    assert not fast or valid  # the bit test never accepts a bad value
+    if not (x == 0).any() or not torch.signbit(x).any():  # only -0.0 may fall back to the float scan
+        assert fast == valid
+    if valid:
+        check_stack(x)
+    else:
+        with pytest.raises(ValueRangeError):
+            check_stack(x)

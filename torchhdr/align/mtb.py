@@ -31,9 +31,13 @@ Two methods:
   ``tests/align/measure_targets.py``: exact shifts for >= 99% of frames at 512x384 and >= 95% at 160x120 under
   +-32 px shake (OpenCV's algorithm: about 30% at 160x120).
 
-Speed (CPU): the input value check (finite, in [0, 1]) and the grey conversion share one read of the float stack
-(blocks of about 512 KB, :func:`_checked_grey`); the exclusion bitmap is one wrapping uint8 subtraction and one
-comparison, ``(g - lo) mod 256 > hi - lo``.
+Speed (CPU): the input value check (finite, in [0, 1], tested on the bit patterns) and the grey conversion share
+one read of the float stack (blocks of about 512 KB, :func:`_checked_grey`). Bitmaps are made with uint8
+arithmetic on scalar levels (``g > m`` is ``clamp(g, m, m + 1) - m``; outside the band is the same test on the
+wrapping difference ``(g - lo) mod 256 > hi - lo``), several times faster than uint8 comparisons. Levels scored on a
+sample of rows build bitmaps for the compared rows only (:func:`_sampled_counts`: the reference's sampled rows and
+the moving frame's rows they meet under each candidate), so the full-resolution frames are never thresholded,
+packed or shifted as a whole; their medians still come from the full histograms.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ Cases:
     whose ``p + w(p)`` lies inside the source (unoccluded), and over those that are also unclipped in both frames.
   * the Middlebury motorcycle stereo pair (``skimage.data.stereo_motorcycle``): reference = left view, source =
     right view re-exposed by ``--stops`` stops through the same DoRF response; true flow ``(-disparity, 0)``; EPE over
-    pixels with finite disparity.
+    pixels with finite disparity (and split into pixels occluded in the other view and the rest).
   * OpenCV DIS (presets FAST and MEDIUM) and Farneback on the same grey pairs (cv2.optflow / DualTVL1 when present).
   * timings of a ~1 MP pair, eager and (``--compile``) compiled.
 
@@ -114,6 +114,24 @@ def motorcycle_pair(stops: float, response, scale: float = 1.0):
     return src.float(), lt.float(), flow.float(), valid
 
 
+def stereo_occlusions(truth: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(1, 1, H, W) bool: pixels of the reference (left) view not visible in the other view, from the true flow
+    ``(-d, 0)``: those mapping outside the frame, and those whose match is covered by a nearer pixel to the right
+    (``x' - d(x') <= x - d(x)`` with ``d(x') > d(x) + 1`` for some ``x' > x``). For reporting only."""
+    d = torch.where(valid, -torch.nan_to_num(truth[:, :1]), torch.zeros_like(truth[:, :1]))
+    w = d.shape[-1]
+    x = torch.arange(w, dtype=d.dtype).reshape(1, 1, 1, w)
+    target = x - d
+    occ = target < 0
+    for k in range(1, math.ceil(float(d.max())) + 2):
+        if k >= w:
+            break
+        nearer = torch.zeros_like(occ)
+        nearer[..., :-k] = (valid[..., k:] & (target[..., k:] <= target[..., :-k]) & (d[..., k:] > d[..., :-k] + 1))
+        occ |= nearer
+    return occ & valid
+
+
 def _grey_u8(x: torch.Tensor) -> np.ndarray:
     g = x[0].mean(0).clamp(0, 1).numpy()
     return np.round(g * 255).astype(np.uint8)
@@ -205,9 +223,16 @@ def main(argv: list[str] | None = None) -> dict:
     flow = flow_gradient_constancy(src, tgt, **kw)
     dt = time.perf_counter() - t0
     case = f"motorcycle {args.moto_stops:g} stops x{args.moto_scale:g}"
-    record(case, "torchhdr", flow, truth, valid, dt)
+    occ = stereo_occlusions(truth, valid)
+
+    def split(f):
+        return {"epe_unoccluded": round(float(flow_epe(f, truth, valid & ~occ)[0]), 4),
+                "epe_occluded": round(float(flow_epe(f, truth, occ)[0]), 4),
+                "occluded_fraction": round(float(occ.sum() / valid.sum().clamp(min=1)), 4)}
+
+    record(case, "torchhdr", flow, truth, valid, dt, split(flow))
     for name, (f, sec) in opencv_flows(src, tgt).items():
-        record(case, name, f, truth, valid, sec)
+        record(case, name, f, truth, valid, sec, split(f))
 
     if not (args.quick or args.no_timing):
         th, tw = args.timing_size

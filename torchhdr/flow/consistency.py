@@ -51,6 +51,12 @@ def flow_consistency(
     median: int = 0,
     normalise: bool = True,
     compile: bool = False,
+    nl_median: int = 5,
+    nl_dilation: int = 2,
+    nl_sigma_space: float = 4.0,
+    nl_sigma_color: float = 0.025,
+    nl_occlusion: bool = True,
+    nl_last_warp: bool = True,
 ) -> torch.Tensor:
     """Masks of the frame pixels whose flow to the reference is undone by the reverse flow.
 
@@ -64,7 +70,8 @@ def flow_consistency(
         reference: reference frame index; None = middle frame ``N // 2``.
         alpha1, alpha2: relative (>= 0) and absolute (>= 0, squared pixels) tolerances of the round trip.
         pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma, epsilon,
-            zeta, omega, presmooth, clip, median, normalise, compile: of the reverse flow solve, as
+            zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation, nl_sigma_space,
+            nl_sigma_color, nl_occlusion, nl_last_warp: of the reverse flow solve, as
             :func:`~torchhdr.flow.flow_gradient_constancy` (use the forward flow's values).
 
     Returns:
@@ -86,7 +93,8 @@ def flow_consistency(
         torch.Size([1, 3, 1, 24, 24])
     """
     cfg = _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
-                      gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile)
+                      gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
+                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
     check_positive(alpha1, "alpha1", allow_zero=True)
     check_positive(alpha2, "alpha2", allow_zero=True)
     check_stack(images)
@@ -134,19 +142,24 @@ class FlowConsistency(HDROp):
                  pyramid_factor: float = 0.75, min_size: int = 16, max_levels: int | None = None, warps: int = 3,
                  fixed_point_iterations: int = 2, sor_iterations: int = 6, alpha: float = 2.0, gamma: float = 0.0,
                  epsilon: float = 0.001, zeta: float = 0.002, omega: float = 1.8, presmooth: float = 0.5,
-                 clip: float = 0.01, median: int = 0, normalise: bool = True, compile: bool = False) -> None:
+                 clip: float = 0.01, median: int = 0, normalise: bool = True, compile: bool = False,
+                 nl_median: int = 5, nl_dilation: int = 2, nl_sigma_space: float = 4.0, nl_sigma_color: float = 0.025,
+                 nl_occlusion: bool = True, nl_last_warp: bool = True) -> None:
         super().__init__()
         if reference is not None:
             check_int(reference, "reference")
         _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
-                    gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile)
+                    gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
+                    nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
         check_positive(alpha1, "alpha1", allow_zero=True)
         check_positive(alpha2, "alpha2", allow_zero=True)
         self._store_config(reference=reference, alpha1=alpha1, alpha2=alpha2, pyramid_factor=pyramid_factor,
                            min_size=min_size, max_levels=max_levels, warps=warps,
                            fixed_point_iterations=fixed_point_iterations, sor_iterations=sor_iterations,
                            alpha=alpha, gamma=gamma, epsilon=epsilon, zeta=zeta, omega=omega, presmooth=presmooth,
-                           clip=clip, median=median, normalise=normalise, compile=compile)
+                           clip=clip, median=median, normalise=normalise, compile=compile, nl_median=nl_median,
+                           nl_dilation=nl_dilation, nl_sigma_space=nl_sigma_space, nl_sigma_color=nl_sigma_color,
+                           nl_occlusion=nl_occlusion, nl_last_warp=nl_last_warp)
 
     def forward(self, images: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
         return flow_consistency(images, flow, **self.get_config())

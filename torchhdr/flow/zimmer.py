@@ -28,6 +28,16 @@ operations, batched over B; eagerly they run in place on preallocated buffers). 
 sweeps through :func:`torch.compile` (a mutation-free form of the same sweeps; same results within float tolerance;
 eager fallback when compilation is unavailable or fails).
 
+Occlusions and motion boundaries (Sun, Roth & Black 2010, "Classic+NL"): with ``nl_median > 1`` the flow is
+replaced, after each warp (or, with ``nl_last_warp``, after the last warp of each level), by its weighted non-local
+median (:func:`torchhdr.flow.refine.weighted_median_flow`): the weights of the ``nl_median x nl_median`` window
+(sample spacing ``nl_dilation`` pixels of the level) fall off with distance (``nl_sigma_space``) and with the colour
+difference in the target (``nl_sigma_color``) and, with ``nl_occlusion``, are multiplied by the visibility of the
+voting pixel (:func:`torchhdr.flow.refine.flow_visibility`: low where the flow converges, i.e. negative divergence,
+or the warped source contradicts the target). A background pixel next to a moving object so takes the flow of
+the similar-coloured visible background instead of the object's (the TV halo), and occluded pixels take the flow of
+their visible surroundings. Only pixels whose window holds flows differing by more than 0.25 px are filtered.
+
 Clipping (per channel): a channel value within ``clip`` of 0 or 1 in the target, or in the source at ``p + w(p)``,
 or a pixel that maps outside the source, contributes no data term; the mask is eroded by one pixel so that no
 derivative straddles a clipping edge. Reliability is computed at full resolution and carried
@@ -55,6 +65,7 @@ from ..core.checks import (
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..imf.histogram import apply_imf, imf_histogram
+from .refine import flow_edges, flow_visibility, weighted_median_flow
 
 __all__ = [
     "FlowGradientConstancy",
@@ -68,15 +79,15 @@ __all__ = [
 
 
 def _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma,
-                epsilon, zeta, omega, presmooth, clip, median, normalise, compile) -> dict:
+                epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
+                nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp) -> dict:
     eta = check_positive(pyramid_factor, "pyramid_factor")
     if not 0.5 <= eta <= 0.95:
         raise ConfigError(f"pyramid_factor: expected a number in [0.5, 0.95], got {pyramid_factor!r}")
     if max_levels is not None:
         check_int(max_levels, "max_levels", minimum=1)
-    for name, value in (("normalise", normalise), ("compile", compile)):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name}: expected a bool, got {value!r}")
+    _check_bool(normalise, "normalise")
+    _check_bool(compile, "compile")
     om = check_positive(omega, "omega")
     if not 0.0 < om < 2.0:
         raise ConfigError(f"omega: expected a number in (0, 2) (SOR over-relaxation), got {omega!r}")
@@ -100,13 +111,25 @@ def _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterati
         median=_check_median(median),
         normalise=normalise,
         compile=compile,
+        nl_median=_check_median(nl_median, "nl_median"),
+        nl_dilation=check_int(nl_dilation, "nl_dilation", minimum=1),
+        nl_sigma_space=check_positive(nl_sigma_space, "nl_sigma_space"),
+        nl_sigma_color=check_positive(nl_sigma_color, "nl_sigma_color"),
+        nl_occlusion=_check_bool(nl_occlusion, "nl_occlusion"),
+        nl_last_warp=_check_bool(nl_last_warp, "nl_last_warp"),
     )
 
 
-def _check_median(median: object) -> int:
-    m = check_int(median, "median", minimum=0)
+def _check_bool(value: object, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name}: expected a bool, got {value!r}")
+    return value
+
+
+def _check_median(median: object, name: str = "median") -> int:
+    m = check_int(median, name, minimum=0)
     if m > 1 and m % 2 == 0:
-        raise ConfigError(f"median: expected 0 (off) or an odd window size, got {median!r}")
+        raise ConfigError(f"{name}: expected 0 (off) or an odd window size, got {median!r}")
     return m
 
 
@@ -308,7 +331,7 @@ def _solve_level(src: torch.Tensor, tgt: torch.Tensor, rel_s: torch.Tensor, rel_
     red = ((ys + xs) % 2 == 0).reshape(1, 1, h, w)
     weights_t = [1.0, 1.0, cfg["gamma"]]
     t_deriv = _derivatives(tgt)
-    for _ in range(cfg["warps"]):
+    for k_warp in range(cfg["warps"]):
         warped, inside = warp_flow(torch.cat([src, rel_s], dim=1), flow)
         ws, wrel = warped[:, :c], warped[:, c:]
         valid = ((rel_t > 0.5) & (wrel > 0.5) & inside).to(tgt.dtype)
@@ -334,7 +357,25 @@ def _solve_level(src: torch.Tensor, tgt: torch.Tensor, rel_s: torch.Tensor, rel_
         flow = flow + d
         if cfg["median"] > 1:
             flow = _median(flow, cfg["median"])
+        if cfg["nl_median"] > 1 and (k_warp == cfg["warps"] - 1 or not cfg["nl_last_warp"]):
+            flow = _nl_median(src, tgt, flow, cfg)
     return flow
+
+
+#: a pixel is median-filtered when the flows in its window differ by more than this (pixels of the level)
+_NL_THRESHOLD = 0.25
+
+
+def _nl_median(src: torch.Tensor, tgt: torch.Tensor, flow: torch.Tensor, cfg: dict) -> torch.Tensor:
+    """Weighted non-local median of the flow (Sun et al. 2010) on the pixels whose window holds differing flows."""
+    size, dil = cfg["nl_median"], cfg["nl_dilation"]
+    vis = None
+    if cfg["nl_occlusion"]:
+        ws, _ = warp_flow(src, flow)
+        vis = flow_visibility(flow, (ws - tgt).abs().mean(1, keepdim=True))
+    select = flow_edges(flow, dil * (size - 1) + 1, _NL_THRESHOLD)
+    return weighted_median_flow(flow, tgt, size=size, dilation=dil, sigma_space=cfg["nl_sigma_space"],
+                                sigma_color=cfg["nl_sigma_color"], visibility=vis, select=select)
 
 
 def _median(flow: torch.Tensor, size: int) -> torch.Tensor:
@@ -373,6 +414,12 @@ def flow_gradient_constancy(
     median: int = 0,
     normalise: bool = True,
     compile: bool = False,
+    nl_median: int = 5,
+    nl_dilation: int = 2,
+    nl_sigma_space: float = 4.0,
+    nl_sigma_color: float = 0.025,
+    nl_occlusion: bool = True,
+    nl_last_warp: bool = True,
 ) -> torch.Tensor:
     """Exposure-invariant dense optical flow from the target (reference) to the source (Zimmer et al. 2011).
 
@@ -403,6 +450,16 @@ def flow_gradient_constancy(
         normalise: re-expose the source to the target by histogram specification first (for ``gamma``; gradients
             of the re-exposed source also match better under non-linear responses).
         compile: run the SOR sweeps through ``torch.compile`` (falls back to eager if unavailable).
+        nl_median: window (samples per side, odd) of the weighted non-local median of Sun et al. 2010 applied to the
+            flow inside the solver (0 = off); see the module docstring.
+        nl_dilation: spacing (pixels of the level, >= 1) of the median's window samples: the window spans
+            ``nl_dilation (nl_median - 1) + 1`` pixels of every level.
+        nl_sigma_space: spatial sigma (pixels) of the median weights.
+        nl_sigma_color: colour sigma of the median weights (target intensities in [0, 1]).
+        nl_occlusion: multiply the median weights by the visibility of the voting pixels (flow divergence and
+            warping residual, Sun et al. 2010 eq. 9), so that occluded pixels do not vote.
+        nl_last_warp: apply the median only after the last warp of each level (about three times cheaper than
+            after every warp, as in Sun et al.; after every warp is slightly more accurate).
 
     Returns:
         flow ``(B, 2, H, W)``, dtype and device of ``target``.
@@ -418,7 +475,9 @@ def flow_gradient_constancy(
         enhancement", Computer Graphics Forum (Eurographics) 30(2), 2011; seed 002 section 3.4.3.1 (eq. 3.41-3.43);
         H. Zimmer, A. Bruhn and J. Weickert, "Optic flow in harmony", IJCV 93(3), 2011 (constraint normalisation);
         T. Brox, A. Bruhn, N. Papenberg and J. Weickert, "High accuracy optical flow estimation based on a theory
-        for warping", ECCV 2004 (warping, lagged diffusivity).
+        for warping", ECCV 2004 (warping, lagged diffusivity);
+        D. Sun, S. Roth and M. J. Black, "Secrets of optical flow estimation and their principles", CVPR 2010
+        (weighted non-local median, occlusion-aware weights).
 
     Example:
         >>> import torch.nn.functional as F
@@ -432,7 +491,8 @@ def flow_gradient_constancy(
         (torch.Size([1, 2, 48, 48]), 1.5, 0.0)
     """
     cfg = _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
-                      gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile)
+                      gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
+                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
     for name, x in (("source", source), ("target", target)):
         check_float(x, name)
         if x.dim() != 4:
@@ -496,6 +556,12 @@ def flow_to_reference(
     median: int = 0,
     normalise: bool = True,
     compile: bool = False,
+    nl_median: int = 5,
+    nl_dilation: int = 2,
+    nl_sigma_space: float = 4.0,
+    nl_sigma_color: float = 0.025,
+    nl_occlusion: bool = True,
+    nl_last_warp: bool = True,
 ) -> torch.Tensor:
     """Flow of every frame of a stack to the reference frame (:func:`flow_gradient_constancy` per pair).
 
@@ -507,7 +573,8 @@ def flow_to_reference(
         images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
         reference: index of the reference frame (negative counts from the end); None = middle frame ``N // 2``.
         pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma, epsilon,
-            zeta, omega, presmooth, clip, median, normalise, compile: as :func:`flow_gradient_constancy`.
+            zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation, nl_sigma_space,
+            nl_sigma_color, nl_occlusion, nl_last_warp: as :func:`flow_gradient_constancy`.
 
     Returns:
         flow ``(B, N, 2, H, W)``, dtype and device of ``images``.
@@ -521,7 +588,8 @@ def flow_to_reference(
         torch.Size([1, 3, 2, 24, 24])
     """
     cfg = _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
-                      gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile)
+                      gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
+                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
     check_stack(images)
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
@@ -583,17 +651,26 @@ class FlowGradientConstancy(HDROp):
         median: int = 0,
         normalise: bool = True,
         compile: bool = False,
+        nl_median: int = 5,
+        nl_dilation: int = 2,
+        nl_sigma_space: float = 4.0,
+        nl_sigma_color: float = 0.025,
+        nl_occlusion: bool = True,
+        nl_last_warp: bool = True,
     ) -> None:
         super().__init__()
         if reference is not None:
             check_int(reference, "reference")
         _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
-                    gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile)
+                    gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
+                    nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
         self._store_config(reference=reference, pyramid_factor=pyramid_factor, min_size=min_size,
                            max_levels=max_levels, warps=warps, fixed_point_iterations=fixed_point_iterations,
                            sor_iterations=sor_iterations, alpha=alpha, gamma=gamma, epsilon=epsilon, zeta=zeta,
                            omega=omega, presmooth=presmooth, clip=clip, median=median, normalise=normalise,
-                           compile=compile)
+                           compile=compile, nl_median=nl_median, nl_dilation=nl_dilation,
+                           nl_sigma_space=nl_sigma_space, nl_sigma_color=nl_sigma_color, nl_occlusion=nl_occlusion,
+                           nl_last_warp=nl_last_warp)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return flow_to_reference(images, **self.get_config())

@@ -15,6 +15,9 @@ sources). With auxiliary aligned LDR images ``Z~_1..Z~_N`` (``Z~_ref = Z_ref``) 
 - stage 2 (:func:`sen2012_merge`): the aligned stack is merged (linear-domain hat-weighted mean of ``g(Z~_n) / t_n``)
   and the reference injected where it is well exposed: ``E = alpha g(Z_ref) / t_ref + (1 - alpha) merge``.
 
+Before the iteration each frame's global translation (camera shake) is removed (:func:`sen2012_translation`);
+the merge keeps the radiance within the reference's clipping bounds and the coherence vote is weighted by the
+patch distances (Wexler et al.) -- additions to the paper, see :func:`deghost_sen2012`. The iteration runs
 coarse to fine over a pyramid (:func:`sen2012_scales`: geometric sizes down to ``min_size`` on the short side), the
 nearest-neighbour fields and ``E`` upsampled between scales, a limited search window on the coarsest scales and a
 number of iterations per scale that decreases from ``iterations_coarse`` to ``iterations_fine``
@@ -57,9 +60,13 @@ __all__ = [
     "sen2012_merge",
     "sen2012_scales",
     "sen2012_sources",
+    "sen2012_translation",
 ]
 
 SCHEDULES = ("linear", "geometric")
+VOTES = ("mean", "weighted", "centre")
+#: percentile of the patch distances that sets sigma^2 of the weighted vote (Wexler et al. 2007 use the 75th)
+VOTE_PERCENTILE = 0.75
 #: values at or below this count as black, at or above ``1 - CLIP_EPS`` as saturated (half an 8-bit level)
 CLIP_EPS = 0.5 / 255.0
 #: scales of at most this many pixels search with the exact patch distance (the PCA set-up would cost more)
@@ -230,6 +237,117 @@ def sen2012_sources(images: torch.Tensor, exposure: torch.Tensor, response: torc
     return z.clamp(0.0, 1.0), mask
 
 
+def sen2012_translation(images: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, *, reference: int,
+                        max_shift: int = 8, levels: int | None = None) -> torch.Tensor:
+    """Global integer translation of every frame onto the reference (camera shake), robust to moving objects.
+
+    ``(B, N, C, H, W), (B, N), (B, C, L) -> (B, N, 2)`` long ``(dx, dy)``: frame ``n`` sampled at ``p + (dx, dy)``
+    matches the reference at ``p`` (0 for the reference). Each frame is re-exposed to the reference exposure
+    (:func:`sen2012_sources`) and compared, in grey values, only where both are informative (the reference neither
+    black nor saturated, the re-exposure not masked); the cost of a shift is the mean truncated absolute difference
+    ``min(|d|, 0.1)`` over those pixels, so that moving objects (a roughly constant penalty for every shift) do not
+    pull the estimate. Coarse to fine over a 2x pyramid: exhaustive search within ``max_shift`` at the coarsest
+    level, +-3 pixels around the doubled estimate on each finer one (a coarse level only sees the shift to about
+    a pixel of its own, and the noise of a brightened short exposure can add one more).
+
+    Why (not in the paper): where the reference is saturated or black nothing anchors the patch search to the
+    reference grid -- the re-exposed target there is made of the frame itself, so the frame's own unshifted patches
+    are a perfect, self-consistent match and a shaken frame is merged where it was captured (misaligned by the
+    shake). Removing the global translation first leaves PatchMatch only the scene motion.
+
+    Args:
+        images: ``(B, N, C, H, W)`` in [0, 1]; exposure ``(B, N)``; response ``(B, C, L)``.
+        reference: reference frame index (in ``[0, N)``).
+        max_shift: largest ``|dx|``, ``|dy|`` searched, in pixels (>= 0).
+        levels: pyramid levels (None: as many as keep the coarsest short side >= 16 px and its range >= 2 px).
+
+    Returns:
+        shifts ``(B, N, 2)`` long.
+
+    Example:
+        >>> g = torch.linspace(0, 1, 256).expand(1, 1, 256)
+        >>> x = torch.rand(1, 1, 40, 48, generator=torch.Generator().manual_seed(0)) * 0.8 + 0.1
+        >>> z = torch.stack([x, torch.roll(x, (2, -3), (2, 3))], 1)  # frame 1 = frame 0 moved by dy=2, dx=-3
+        >>> sen2012_translation(z, torch.ones(1, 2), g, reference=0)[0, 1].tolist()
+        [-3, 2]
+    """
+    b, n, _c, h, w = images.shape
+    dev = images.device
+    out = torch.zeros(b, n, 2, dtype=torch.long, device=dev)
+    max_shift = check_int(max_shift, "max_shift", minimum=0)
+    others = [k for k in range(n) if k != reference]
+    if not others or max_shift == 0 or b == 0:
+        return out
+    wd = _work_dtype(images.dtype)
+    z = images.to(wd)
+    src, smask = sen2012_sources(z, exposure.to(wd), response.to(wd), targets=[reference])
+    grey = src[:, 0, others].mean(2)  # (B, K, H, W)
+    ok = smask[:, 0, others, 0].to(wd)  # (B, K, H, W)
+    zr = z[:, reference]
+    ref_ok = ((zr > CLIP_EPS).all(1) & (zr < 1.0 - CLIP_EPS).all(1)).to(wd).unsqueeze(1)  # (B, 1, H, W)
+    ref = zr.mean(1, keepdim=True)
+    if levels is None:
+        levels = 0
+        while min(h, w) >> (levels + 1) >= 16 and (max_shift >> (levels + 1)) >= 2:
+            levels += 1
+    pyr = [(ref, ref_ok, grey, ok)]
+    for _ in range(levels):
+        r0, m0, g0, k0 = pyr[-1]
+        pyr.append((F.avg_pool2d(r0, 2), -F.max_pool2d(-m0, 2), F.avg_pool2d(g0, 2), -F.max_pool2d(-k0, 2)))
+    kk = len(others)
+    est = torch.zeros(b, kk, 2, dtype=torch.long, device=dev)
+    for lev in range(levels, -1, -1):
+        r0, m0, g0, k0 = pyr[lev]
+        if lev == levels:
+            rad = -(-max_shift // (1 << levels))
+            base = est
+        else:
+            rad = 3
+            base = est * 2
+        best = torch.full((b, kk), math.inf, dtype=wd, device=dev)
+        best_d = base.clone()
+        for dy in range(-rad, rad + 1):
+            for dx in range(-rad, rad + 1):
+                d = base + torch.tensor([dx, dy], device=dev)
+                cost = _shift_cost(r0, m0, g0, k0, d, max(1, (max_shift >> lev)))
+                better = cost < best
+                best = torch.where(better, cost, best)
+                best_d = torch.where(better.unsqueeze(-1), d, best_d)
+        est = best_d
+    out[:, others] = est.clamp(-max_shift, max_shift)
+    return out
+
+
+def _shift_cost(ref: torch.Tensor, ref_ok: torch.Tensor, grey: torch.Tensor, ok: torch.Tensor, d: torch.Tensor,
+                limit: int) -> torch.Tensor:
+    """Mean truncated absolute difference ``(B, K)`` between ``ref(p)`` and ``grey_k(p + d_k)`` over the pixels
+    where both are informative (``inf`` where fewer than 1/8 of the pixels overlap)."""
+    sh, _ = _shift_frames(torch.cat([grey.unsqueeze(2), ok.unsqueeze(2)], 2), d, fill_mask=True)
+    g, m = sh[:, :, 0], sh[:, :, 1] * ref_ok
+    diff = (g - ref).abs().clamp_max(0.1) * m
+    cnt = m.sum((-2, -1))
+    cost = diff.sum((-2, -1)) / cnt.clamp_min(1.0)
+    small = cnt < ref.shape[-2] * ref.shape[-1] / 8.0
+    return torch.where(small | (d.abs().amax(-1) > 2 * limit + 2), torch.full_like(cost, math.inf), cost)
+
+
+def _shift_frames(x: torch.Tensor, d: torch.Tensor, *,
+                  fill_mask: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """``y[b, k, ..., p] = x[b, k, ..., clamp(p + d[b, k])]`` for ``x (B, K, C, H, W)`` and integer ``d (B, K, 2)``
+    ``(dx, dy)``: a translation with replicated borders (``fill_mask``: the last channel is set to 0 where
+    ``p + d`` leaves the frame) and the ``(B, K, H, W)`` mask of ``p + d`` inside the frame."""
+    b, k, c, h, w = x.shape
+    dev = x.device
+    px = torch.arange(w, device=dev).view(1, 1, 1, w) + d[..., 0].view(b, k, 1, 1)
+    py = torch.arange(h, device=dev).view(1, 1, h, 1) + d[..., 1].view(b, k, 1, 1)
+    inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)  # (B, K, H, W)
+    idx = py.clamp(0, h - 1) * w + px.clamp(0, w - 1)
+    y = x.reshape(b, k, c, h * w).gather(3, idx.reshape(b, k, 1, h * w).expand(b, k, c, h * w)).view(b, k, c, h, w)
+    if fill_mask:
+        y = torch.cat([y[:, :, :-1], y[:, :, -1:] * inside.unsqueeze(2).to(y.dtype)], 2)
+    return y, inside
+
+
 def sen2012_merge(aligned: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, reference_linear: torch.Tensor,
                   alpha: torch.Tensor) -> torch.Tensor:
     """Stage 2: merge the aligned stack and inject the reference where it is well exposed.
@@ -278,27 +396,37 @@ def sen2012_merge(aligned: torch.Tensor, exposure: torch.Tensor, response: torch
 
 def _vote(src_rows: torch.Tensor, n_src: int, cx: torch.Tensor, cy: torch.Tensor, cs: torch.Tensor,
           own: torch.Tensor | None, tx: torch.Tensor | None, ty: torch.Tensor | None, a_coh: float, a_cmp: float,
-          patch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+          patch_size: int, patch_weight: torch.Tensor | None = None,
+          centre: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Bidirectional vote. ``src_rows (M S h w, C)`` pixel-major sources; ``cx, cy, cs (M, h, w)`` matched source
     centres of the target patches (coherence); ``own (M, h, w, C)`` the frame whose patches must appear and ``tx, ty
     (M, h, w)`` the target centres they matched (completeness). Returns numerator ``(M, h, w, C)`` and denominator
     ``(M, h, w, 1)`` of ``a_coh coh + a_cmp comp`` (both terms have ``h w`` patches, so the 1 / N normalisations of
-    :func:`~torchhdr.patchmatch.vote_bds` cancel)."""
+    :func:`~torchhdr.patchmatch.vote_bds` cancel). ``patch_weight (M, h, w)``: weight of every target patch's
+    coherence vote (Wexler et al.); ``centre``: each pixel takes only its own match's centre value (no blending)."""
     m, h, w = cx.shape
     c = src_rows.shape[1]
     r = patch_size // 2
     dev, wd = src_rows.device, src_rows.dtype
     num = torch.zeros(m, h, w, c, dtype=wd, device=dev)
     den = torch.zeros(m, h, w, 1, dtype=wd, device=dev)
-    if a_coh > 0:
+    if a_coh > 0 and centre:
+        base = torch.arange(m, device=dev).view(m, 1, 1) * n_src
+        flat = ((base + cs) * h + cy) * w + cx
+        num.add_(src_rows.index_select(0, flat.reshape(-1)).view(m, h, w, c), alpha=a_coh)
+        den.add_(a_coh)
+    elif a_coh > 0:
         pad = (r, r, r, r)
         # flat row of every matched centre; pixels outside the target point at a safe interior row (weight 0)
         base = torch.arange(m, device=dev).view(m, 1, 1) * n_src
         flat = ((base + cs) * h + cy) * w + cx
         flat = F.pad(flat, pad, value=r * w + r)
-        inside = F.pad(torch.ones(1, h, w, dtype=wd, device=dev), pad)
+        if patch_weight is None:
+            inside = F.pad(torch.ones(1, h, w, dtype=wd, device=dev), pad)
+        else:
+            inside = F.pad(patch_weight.to(wd), pad)
         ccoh = torch.zeros(m, h, w, c, dtype=wd, device=dev)
-        dcoh = torch.zeros(1, h, w, 1, dtype=wd, device=dev)
+        dcoh = torch.zeros(inside.shape[0], h, w, 1, dtype=wd, device=dev)
         for dy in range(-r, r + 1):
             for dx in range(-r, r + 1):
                 # the patch centred at p = q - d proposes S(c(p) + d) for q (c(p) keeps r pixels from the border)
@@ -333,6 +461,19 @@ def _vote(src_rows: torch.Tensor, n_src: int, cx: torch.Tensor, cy: torch.Tensor
 # ------------------------------------------------------------------------------------------------------ checks
 
 
+def _patch_weights(cost: torch.Tensor) -> torch.Tensor:
+    """Wexler et al.'s vote weights ``exp(-d / (2 sigma^2))`` ``(M, h, w)`` of the patch distances ``d (M, 1, h, w)``,
+    ``sigma^2`` the :data:`VOTE_PERCENTILE` percentile of each image's finite distances (0 where ``d`` is inf)."""
+    d = cost[:, 0]
+    fin = torch.isfinite(d)
+    dd = torch.where(fin, d, torch.full_like(d, math.nan)).flatten(1)
+    step = -(-dd.shape[1] // (1 << 20))  # torch.quantile's input limit: a regular subsample of large images
+    dd = dd[:, ::step]
+    s2 = torch.nanquantile(dd, VOTE_PERCENTILE, dim=1).nan_to_num(1.0).clamp_min(torch.finfo(d.dtype).tiny)
+    wgt = torch.exp(-d / (2.0 * s2.view(-1, 1, 1)))
+    return torch.where(fin, wgt, torch.zeros_like(wgt))
+
+
 def _identity_ssd(target: torch.Tensor, own: torch.Tensor, patch_size: int) -> torch.Tensor:
     """Patch SSD ``(M, 1, h, w)`` of the target against its own frame at zero offset (a box sum); ``inf`` within
     ``r`` pixels of the border, where the identity patch would leave the source."""
@@ -348,7 +489,8 @@ def _check_args(patch_size: object, scales: object, min_size: object, iterations
                 iterations_fine: object, schedule: object, search_iterations: object, coherence: object,
                 completeness: object, window: object, window_scales: object, alpha_low: object, alpha_high: object,
                 projection: object, multi_source: object, static_prior: object, init: object, upsample: object,
-                seed: object) -> None:
+                prealign: object, channel_alpha: object, clip_bounds: object, vote: object,
+                fine_window: object, seed: object) -> None:
     p = check_int(patch_size, "patch_size", minimum=1)
     if p % 2 == 0:
         raise ConfigError(f"patch_size: expected an odd int (patch centred on its pixel), got {p}")
@@ -375,7 +517,20 @@ def _check_args(patch_size: object, scales: object, min_size: object, iterations
         check_positive(static_prior, "static_prior", allow_zero=True)
     check_choice(init, "init", ("reference", "merge"))
     check_choice(upsample, "upsample", ("nnf", "radiance"))
+    if prealign is not None:
+        check_int(prealign, "prealign", minimum=0)
+    for name, v in (("channel_alpha", channel_alpha), ("clip_bounds", clip_bounds)):
+        if not isinstance(v, bool):
+            raise ConfigError(f"{name}: expected a bool, got {v!r}")
+    check_choice(vote, "vote", VOTES)
+    if fine_window is not None:
+        check_int(fine_window, "fine_window", minimum=1)
     check_int(seed, "seed", minimum=0)
+
+
+def _lut_at(lut: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``g(values)`` for ``lut (B, C, L)`` and ``values (B, C, M)`` (linear interpolation between LUT levels)."""
+    return apply_response(lut, values.unsqueeze(-1)).squeeze(-1)
 
 
 def _pad(x: torch.Tensor, r: int) -> torch.Tensor:
@@ -416,8 +571,8 @@ def deghost_sen2012(
     search_iterations: int = 1,
     coherence: float = 0.7,
     completeness: float = 0.0,
-    window: int | None = 8,
-    window_scales: int = 3,
+    window: int | None = 3,
+    window_scales: int = 10,
     alpha_low: float = 0.02,
     alpha_high: float = 0.98,
     projection: int | None = 8,
@@ -425,6 +580,11 @@ def deghost_sen2012(
     static_prior: float | None = None,
     init: str = "merge",
     upsample: str = "radiance",
+    prealign: int | None = 8,
+    channel_alpha: bool = False,
+    clip_bounds: bool = True,
+    vote: str = "weighted",
+    fine_window: int | None = None,
     seed: int = 0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Patch-based HDR reconstruction of a dynamic scene (Sen et al. 2012): radiance and the aligned stack.
@@ -450,8 +610,33 @@ def deghost_sen2012(
     voting such matches blurs the texture; ``static_prior`` keeps the co-located patch where the two are as
     good up to the noise, so that static regions reproduce each frame exactly (no hallucination).
 
+    Four further additions (not in the paper; each an argument, the paper's behaviour reachable), measured on the
+    synthetic protocol of ``scripts/eval_deghost.py`` (8 stacks 192 x 256, 3 large moving objects, reference
+    saturated on ~1/4 of the pixels, 4 px hand-held shake; PSNR-mu of the whole image with all defaults 31.5 dB,
+    gains below against turning that one option off):
+
+    - ``prealign`` (+0.8 dB whole, +3.5 dB in the static pixels, -0.1 dB in the moving ones): a global integer
+      translation per frame (:func:`sen2012_translation`) is removed first. Where the reference is saturated nothing
+      anchors the search to the reference grid: the target there is made of the frame itself, so its own unshifted
+      patches are a perfect, self-consistent match and a shaken frame would be merged where it was captured.
+    - ``clip_bounds`` (+3.2 dB whole, +3.7 dB moving): the radiance is kept consistent with the reference's clipping,
+      per channel: at least its saturation level ``g(1 - eps) / t_ref`` where the reference is saturated, at most its
+      black level where it is black (after every merge, so also in the targets of the search). Background patches that
+      are darker than a saturated reference allows then no longer match there.
+    - ``vote="weighted"`` (+0.5 dB whole, against ``"mean"``; used at all scales): Wexler et al.'s weighted coherence
+      vote, each patch's vote weighted by ``exp(-d / (2 sigma^2))`` of its patch distance ``d`` (``sigma^2`` the 75th
+      percentile of the distances of that image): bad matches no longer blur the good ones. ``"centre"`` (each pixel
+      takes its own match's centre pixel) and ``"mean"`` (Sen et al.'s uniform vote) are the alternatives.
+    - the search window on all scales (``window=3`` at the coarsest scale, ``window_scales=10``, scaled with the
+      image: about 16 px at 192 px, 9% of the short side): +1 dB whole against the previous default (8 px on the
+      three coarsest scales, then unlimited). Motions beyond that fraction of the image are not found: raise
+      ``window`` for larger motion (``window=8``, 23% of the short side, measured 31.0 dB whole against 31.5, and
+      below flow on one of the 8 stacks). ``fine_window`` (a window around the upsampled field, "refine, do not
+      jump") measured slightly worse and is off.
+
     The reference slot of ``aligned`` is the input reference (bit for bit); the other slots are the synthesised
-    frames, each at its own exposure (saturated where that exposure saturates).
+    frames, each at its own exposure (saturated where that exposure saturates), in the reference's grid (the
+    pre-alignment included).
 
     Departures from the authors' defaults (about 10 scales, coarsest ~35 px, 50 -> 5 iterations, 0.7 / 0.3): for
     speed (3 exposures at 1 MP: measured 34 s with 2 CPU threads, 47 s with 1, on a shared machine) the defaults
@@ -460,7 +645,7 @@ def deghost_sen2012(
     step; ``iterations_coarse=50, iterations_fine=5, schedule="linear", projection=None`` gives the authors'
     schedule (several times slower), ``completeness=0.3`` the authors' bidirectional vote. Two quality choices
     measured on the synthetic protocol (scripts/eval_deghost.py): the completeness term is off by default
-    (``completeness=0``: only coherence votes, no reverse search; +0.2 dB PSNR-mu and half the time there) and the
+    (``completeness=0``: only coherence votes, no reverse search; +0.3 dB PSNR-mu and 60% of the time there) and the
     trapezoid trusts the reference up to the clipping levels (``alpha_low=0.02, alpha_high=0.98``; a wide
     ``0.2 / 0.9`` trapezoid mixed the synthesised frames into well-exposed moving regions: -1 dB); ``init="merge"``
     (coarsest start from the plain merge) measured better than starting from the reference.
@@ -478,8 +663,9 @@ def deghost_sen2012(
         search_iterations: PatchMatch iterations per step (>= 1).
         coherence / completeness: weights of the two voting terms (coherence > 0, completeness >= 0; 0 skips the
             reverse search).
-        window: search window ``|dx|, |dy| <= window`` in pixels of the coarsest scale (None: unlimited).
-        window_scales: number of coarsest scales that use the window (0: none).
+        window: search window ``|dx|, |dy| <= window`` in pixels of the coarsest scale, scaled with the image on
+            the finer ones (None: unlimited).
+        window_scales: number of coarsest scales that use the window (0: none; >= ``scales``: all).
         alpha_low / alpha_high: corners of the reference trapezoid :func:`alpha_trapezoid`.
         projection: PCA dimension of the patch search (None: exact SSD search).
         multi_source: draw the coherence patches from all frames (True, Sen et al.'s multi-source BDS) or only from
@@ -491,6 +677,14 @@ def deghost_sen2012(
         upsample: how a finer scale starts: ``"radiance"`` (``E`` interpolated bilinearly and the reference
             re-injected; the default, measured slightly better on the synthetic protocol) or ``"nnf"`` (the
             upsampled fields voted with the finer frames, then merged, as in Simakov et al.'s patch synthesis).
+        prealign: largest camera-shake translation searched by :func:`sen2012_translation`, in pixels of the full
+            image (None or 0: no pre-alignment, as in the paper).
+        channel_alpha: the reference weight per channel (True) instead of the minimum over the channels (False,
+            the paper's; measured -0.5 to -1.5 dB here: exact channels mixed with synthesised ones mislead the search).
+        clip_bounds: keep the radiance consistent with the reference's clipping (see above; False: the paper's).
+        vote: coherence vote ``"weighted"`` (Wexler et al.), ``"mean"`` (the paper's) or ``"centre"``.
+        fine_window: on the scales after the ``window_scales`` windowed ones, a window of this many pixels around
+            the upsampled field (:func:`~torchhdr.patchmatch.patchmatch_search` ``window_from_init``; None: none).
         seed: seed of the ``torch.Generator`` (on the images' device) of the searches; equal seeds give equal results.
 
     Returns:
@@ -521,7 +715,7 @@ def deghost_sen2012(
     """
     _check_args(patch_size, scales, min_size, iterations_coarse, iterations_fine, schedule, search_iterations,
                 coherence, completeness, window, window_scales, alpha_low, alpha_high, projection, multi_source,
-                static_prior, init, upsample, seed)
+                static_prior, init, upsample, prealign, channel_alpha, clip_bounds, vote, fine_window, seed)
     check_stack(images)
     b, n, c, h, w = images.shape
     if reference is None:
@@ -553,9 +747,19 @@ def deghost_sen2012(
 
     sizes = sen2012_scales(h, w, scales=scales, min_size=max(min_size, p))
     iters = sen2012_iterations(len(sizes), coarse=iterations_coarse, fine=iterations_fine, schedule=schedule)
+    inside = None
+    if prealign is not None and prealign > 0 and kk > 0:
+        shifts = sen2012_translation(z_full, t, lut, reference=ref, max_shift=prealign)
+        z_full, inside = _shift_frames(z_full, shifts)
     valid_full = torch.cat([(z_full > CLIP_EPS).all(2, keepdim=True), (z_full < 1.0 - CLIP_EPS).all(2, keepdim=True)],
                            dim=2)  # (B, N, 2, H, W)
+    if inside is not None:
+        # pixels shifted in from outside the frame (replicated border) are neither informative nor matched from
+        valid_full = valid_full & inside.unsqueeze(2)
     t_ref = t[:, ref].view(b, 1, 1, 1)
+    clip_levels = torch.tensor([CLIP_EPS, 1.0 - CLIP_EPS], dtype=wd, device=dev).view(1, 1, 2).expand(b, c, 2)
+    x_blk, x_sat = (_lut_at(lut, clip_levels) / t_ref.view(b, 1, 1)).unbind(-1)  # (B, C) each
+    x_blk, x_sat = x_blk.reshape(b, c, 1, 1), x_sat.reshape(b, c, 1, 1)
     t_k = t[:, targets].reshape(b * kk, 1, 1, 1) if kk else None
 
     radiance = None
@@ -573,15 +777,30 @@ def deghost_sen2012(
         valid = _pad(valid.to(wd), r) > 0.5
         hs, ws = h0 + 2 * r, w0 + 2 * r
         x_ref = apply_response(lut, z[:, ref]) / t_ref
-        alpha = alpha_trapezoid(z[:, ref], low=alpha_low, high=alpha_high).amin(1, keepdim=True)
+        alpha = alpha_trapezoid(z[:, ref], low=alpha_low, high=alpha_high)
+        if not channel_alpha:
+            alpha = alpha.amin(1, keepdim=True)
+        if clip_bounds:
+            # what the reference's clipping says: saturated -> E t_ref >= g(1 - eps), black -> <= g(eps)
+            lo = torch.where(z[:, ref] >= 1.0 - CLIP_EPS, x_sat, torch.zeros_like(x_ref))
+            hi = torch.where(z[:, ref] <= CLIP_EPS, x_blk, torch.full_like(x_ref, math.inf))
+        else:
+            lo = hi = None
+
+        def merge(stack: torch.Tensor, x_ref: torch.Tensor = x_ref, alpha: torch.Tensor = alpha,
+                  lo: torch.Tensor | None = lo, hi: torch.Tensor | None = hi) -> torch.Tensor:
+            e = sen2012_merge(stack, t, lut, x_ref, alpha)
+            return e if lo is None or hi is None else torch.minimum(torch.maximum(e, lo), hi)
         if radiance is None:
             if init == "merge":
-                radiance = sen2012_merge(z, t, lut, x_ref, alpha)
+                radiance = merge(z)
             else:
                 radiance = x_ref
         else:
             radiance = _pad(_resize(radiance, (h0, w0)).clamp_min_(0.0), r)
             radiance = alpha * x_ref + (1.0 - alpha) * radiance
+            if lo is not None:
+                radiance = torch.minimum(torch.maximum(radiance, lo), hi)
         src, smask = sen2012_sources(z, t, lut, targets=targets, valid=valid)  # (B, K, N, C, h, w)
         if not multi_source:
             sel = torch.tensor(targets, device=dev)
@@ -594,9 +813,11 @@ def deghost_sen2012(
         src_rows = src.permute(0, 1, 3, 4, 2).reshape(-1, c).contiguous()
         own_rows = own.permute(0, 2, 3, 1).contiguous()
         proj = projection if hs * ws > PROJECTION_MIN_PIXELS else None
-        win = None
+        win, around = None, False
         if window is not None and si < window_scales:
             win = max(1, round(window * hs / sizes[0][0]))
+        elif fine_window is not None and si > 0:
+            win, around = fine_window, True  # refine the upsampled fields, do not jump
         # initial fields: upsampled from the previous scale, identity at the coarsest (own frame)
         own_idx = torch.tensor(targets if multi_source else [0] * kk, device=dev).repeat(b).view(b * kk, 1, 1, 1)
         px = torch.arange(ws, device=dev).view(1, 1, ws)
@@ -626,13 +847,13 @@ def deghost_sen2012(
                 voted = torch.where(den > 0, num / den.clamp_min(torch.finfo(wd).tiny), tgt.permute(0, 2, 3, 1))
                 z_al = z.clone()
                 z_al[:, targets] = voted.permute(0, 3, 1, 2).reshape(b, kk, c, hs, ws).clamp_(0.0, 1.0)
-                radiance = sen2012_merge(z_al, t, lut, x_ref, alpha)
+                radiance = merge(z_al)
         for it in range(n_it):
             tgt = invert_response(lut, (radiance.unsqueeze(1).expand(b, kk, c, hs, ws).reshape(b * kk, c, hs, ws)
                                         * t_k).reshape(b, kk, c, hs, ws)).reshape(b * kk, c, hs, ws)
             f_off, _cost, f_idx = patchmatch_search(
                 tgt, src, f_off, f_idx, None, smask, patch_size=p, iterations=search_iterations, window=win,
-                projection=proj, jump_flood=first and it == 0, generator=gen)
+                window_from_init=around, projection=proj, jump_flood=first and it == 0, generator=gen)
             id_ssd = _identity_ssd(tgt, own, p) if static_prior is not None else None
             if id_ssd is not None:
                 keep = id_ssd <= (1.0 + static_prior) * _cost + slack
@@ -642,17 +863,19 @@ def deghost_sen2012(
             tx = ty = None
             if a_cmp > 0:
                 r_off, r_cost = patchmatch_search(own, tgt, r_off, None, patch_size=p, iterations=search_iterations,
-                                                  window=win, projection=proj, jump_flood=first and it == 0,
+                                                  window=win, window_from_init=around, projection=proj,
+                                                  jump_flood=first and it == 0,
                                                   generator=gen)
                 if id_ssd is not None:
                     keep = id_ssd <= (1.0 + static_prior) * r_cost + slack
                     r_off = torch.where(keep, torch.zeros_like(r_off), r_off)
                 tx, ty = px + r_off[:, 0], py + r_off[:, 1]
-            num, den = _vote(src_rows, n_src, cx, cy, cs, own_rows, tx, ty, a_coh, a_cmp, p)
+            pw = _patch_weights(_cost) if vote == "weighted" else None
+            num, den = _vote(src_rows, n_src, cx, cy, cs, own_rows, tx, ty, a_coh, a_cmp, p, pw, vote == "centre")
             voted = torch.where(den > 0, num / den.clamp_min(torch.finfo(wd).tiny), tgt.permute(0, 2, 3, 1))
             z_al = z.clone()
             z_al[:, targets] = voted.permute(0, 3, 1, 2).reshape(b, kk, c, hs, ws).clamp_(0.0, 1.0)
-            radiance = sen2012_merge(z_al, t, lut, x_ref, alpha)
+            radiance = merge(z_al)
         fwd, rev = (f_off, f_idx), r_off
         radiance = radiance[..., r : r + h0, r : r + w0]
         if z_al is not None:
@@ -690,13 +913,15 @@ class DeghostSen2012(HDROp):
     def __init__(self, *, reference: int | None = None, patch_size: int = 7, scales: int = 10, min_size: int = 35,
                  iterations_coarse: int = 20, iterations_fine: int = 1, schedule: str = "geometric",
                  search_iterations: int = 1, coherence: float = 0.7, completeness: float = 0.0,
-                 window: int | None = 8, window_scales: int = 3, alpha_low: float = 0.02, alpha_high: float = 0.98,
+                 window: int | None = 3, window_scales: int = 10, alpha_low: float = 0.02, alpha_high: float = 0.98,
                  projection: int | None = 8, multi_source: bool = True, static_prior: float | None = None,
-                 init: str = "merge", upsample: str = "radiance", seed: int = 0) -> None:
+                 init: str = "merge", upsample: str = "radiance", prealign: int | None = 8,
+                 channel_alpha: bool = False, clip_bounds: bool = True, vote: str = "weighted",
+                 fine_window: int | None = None, seed: int = 0) -> None:
         super().__init__()
         _check_args(patch_size, scales, min_size, iterations_coarse, iterations_fine, schedule, search_iterations,
                     coherence, completeness, window, window_scales, alpha_low, alpha_high, projection, multi_source,
-                    static_prior, init, upsample, seed)
+                    static_prior, init, upsample, prealign, channel_alpha, clip_bounds, vote, fine_window, seed)
         if reference is not None:
             check_int(reference, "reference")
         self._store_config(reference=reference, patch_size=patch_size, scales=scales, min_size=min_size,
@@ -704,7 +929,8 @@ class DeghostSen2012(HDROp):
                            search_iterations=search_iterations, coherence=coherence, completeness=completeness,
                            window=window, window_scales=window_scales, alpha_low=alpha_low, alpha_high=alpha_high,
                            projection=projection, multi_source=multi_source, static_prior=static_prior, init=init,
-                           upsample=upsample, seed=seed)
+                           upsample=upsample, prealign=prealign, channel_alpha=channel_alpha,
+                           clip_bounds=clip_bounds, vote=vote, fine_window=fine_window, seed=seed)
 
     def forward(self, images: torch.Tensor, exposure: torch.Tensor,
                 response: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

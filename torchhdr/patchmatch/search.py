@@ -111,7 +111,8 @@ class _Problem:
     """Everything the candidate evaluations share: padded target, flat sources, validity of source centres."""
 
     def __init__(self, target: torch.Tensor, sources: torch.Tensor, weights: torch.Tensor | None,
-                 source_mask: torch.Tensor | None, patch_size: int, window: int | None) -> None:
+                 source_mask: torch.Tensor | None, patch_size: int, window: int | None,
+                 window_centre: torch.Tensor | None = None) -> None:
         b, c, h, w = target.shape
         s, hs, ws = sources.shape[1], sources.shape[-2], sources.shape[-1]
         r = patch_size // 2
@@ -138,16 +139,23 @@ class _Problem:
         self.py = torch.arange(h, device=dev).view(1, h, 1).expand(b, h, w)
         self.px = torch.arange(w, device=dev).view(1, 1, w).expand(b, h, w)
         self.bidx = torch.arange(b, device=dev).view(b, 1, 1)
+        # centre of the search window: the pixel itself, or the pixel moved by the initial offset
+        self.centred = window_centre is not None
+        if window_centre is None:
+            self.wx, self.wy = self.px, self.py
+        else:
+            self.wx = (self.px + window_centre[:, 0]).clamp(r, ws - 1 - r).contiguous()
+            self.wy = (self.py + window_centre[:, 1]).clamp(r, hs - 1 - r).contiguous()
         # clamp ranges of centres: inside the source and within the search window
         self.lo_x = torch.full_like(self.px, r)
         self.hi_x = torch.full_like(self.px, ws - 1 - r)
         self.lo_y = torch.full_like(self.py, r)
         self.hi_y = torch.full_like(self.py, hs - 1 - r)
         if window is not None:
-            self.lo_x = torch.maximum(self.lo_x, self.px - window)
-            self.hi_x = torch.minimum(self.hi_x, self.px + window)
-            self.lo_y = torch.maximum(self.lo_y, self.py - window)
-            self.hi_y = torch.minimum(self.hi_y, self.py + window)
+            self.lo_x = torch.maximum(self.lo_x, self.wx - window)
+            self.hi_x = torch.minimum(self.hi_x, self.wx + window)
+            self.lo_y = torch.maximum(self.lo_y, self.wy - window)
+            self.hi_y = torch.minimum(self.hi_y, self.wy + window)
         self.desc_t: torch.Tensor | None = None
         self.desc_s: torch.Tensor | None = None
         self.wmean: torch.Tensor | None = None
@@ -166,7 +174,7 @@ class _Problem:
     def valid(self, cx: torch.Tensor, cy: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         ok = self.allowed_flat[idx].view(self.b, self.h, self.w)
         if self.window is not None:
-            ok = ok & ((cx - self.px).abs() <= self.window) & ((cy - self.py).abs() <= self.window)
+            ok = ok & ((cx - self.wx).abs() <= self.window) & ((cy - self.wy).abs() <= self.window)
         return ok
 
     def exact_cost(self, cx: torch.Tensor, cy: torch.Tensor, cs: torch.Tensor) -> torch.Tensor:
@@ -200,7 +208,11 @@ class _Problem:
         idx = ((bb * self.s + fs) * self.hs + fy) * self.ws + fx
         ok = self.allowed_flat[idx]
         if self.window is not None:
-            ok = ok & ((fx - xx).abs() <= self.window) & ((fy - yy).abs() <= self.window)
+            if self.centred:
+                wx, wy = self.wx.reshape(-1).index_select(0, sel), self.wy.reshape(-1).index_select(0, sel)
+            else:
+                wx, wy = xx, yy
+            ok = ok & ((fx - wx).abs() <= self.window) & ((fy - wy).abs() <= self.window)
         if self.desc_s is not None:
             k = self.desc_s.shape[0]
             d = (self.desc_s.index_select(1, idx) - self.desc_t.view(k, -1).index_select(1, sel)).square_().sum(0)
@@ -402,6 +414,7 @@ def patchmatch_search(
     patch_size: int = 7,
     iterations: int = 5,
     window: int | None = None,
+    window_from_init: bool = False,
     projection: int | None = None,
     jump_flood: bool = True,
     generator: torch.Generator | None = None,
@@ -428,6 +441,9 @@ def patchmatch_search(
         patch_size: odd patch side ``P`` (default 7).
         iterations: PatchMatch iterations (propagation + random search); 0 returns the initialisation.
         window: optional search window: ``|dx|, |dy| <= window`` for every match.
+        window_from_init: measure the window around the initial offsets ``init`` (``|dx - init_dx| <= window``):
+            a search that only refines a given field (e.g. one upsampled from a coarser scale) and cannot jump
+            away from it. Without ``init`` the window stays around zero.
         projection: optional ``K``: search on a ``K``-dim PCA projection of the patches (:func:`pca_patch_basis`;
             target borders replicate-padded, weights as the patch mean weight); the returned cost is exact.
         jump_flood: propagate at distances ``2^L, ..., 1`` per iteration (True) or from the direct neighbours only.
@@ -461,6 +477,8 @@ def patchmatch_search(
     window = _check_window(window)
     projection = _check_projection(projection)
     _check_args(p, iterations, window, projection, jump_flood, generator)
+    if not isinstance(window_from_init, bool):
+        raise ConfigError(f"window_from_init: expected a bool, got {window_from_init!r}")
     _check_target(target)
     b, c, h, w = target.shape
     src, multi = _as_sources(sources, b, c)
@@ -489,12 +507,9 @@ def patchmatch_search(
         cost = torch.zeros(b, 1, h, w, dtype=target.dtype, device=dev)
         return (off, cost, torch.zeros(b, 1, h, w, dtype=torch.long, device=dev)) if multi else (off, cost)
 
-    prob = _Problem(target, src, weights, source_mask, p, window)
-    if projection is not None:
-        prob.set_projection(target, src, projection, gen)
     shape = (b, h, w)
-
     # ---- initialisation
+    centre = None
     if init is not None:
         check_tensor(init, "init")
         if init.dtype != torch.long:
@@ -510,6 +525,11 @@ def patchmatch_search(
                 raise ShapeError(f"init_index: expected (B, 1, h, w) matching init, got {tuple(init_index.shape)}")
         if tuple(init.shape[-2:]) != (h, w):
             init, init_index = upsample_nnf(init, init_index, size=(h, w))
+        centre = init if (window_from_init and window is not None) else None
+    prob = _Problem(target, src, weights, source_mask, p, window, centre)
+    if projection is not None:
+        prob.set_projection(target, src, projection, gen)
+    if init is not None:
         cx, cy = prob.clamp(prob.px + init[:, 0], prob.py + init[:, 1])
         cs = torch.zeros(shape, dtype=torch.long, device=dev) if init_index is None else init_index[:, 0].clamp(0, n_src - 1)
     elif window is None and source_mask is not None:
@@ -623,12 +643,15 @@ class PatchMatchSearch(HDROp):
     """
 
     def __init__(self, *, patch_size: int = 7, iterations: int = 5, window: int | None = None,
-                 projection: int | None = None, jump_flood: bool = True,
+                 window_from_init: bool = False, projection: int | None = None, jump_flood: bool = True,
                  generator: torch.Generator | None = None) -> None:
         super().__init__()
         _check_args(patch_size, iterations, window, projection, jump_flood, generator)
-        self._store_config(patch_size=patch_size, iterations=iterations, window=window, projection=projection,
-                           jump_flood=jump_flood, generator=generator)
+        if not isinstance(window_from_init, bool):
+            raise ConfigError(f"window_from_init: expected a bool, got {window_from_init!r}")
+        self._store_config(patch_size=patch_size, iterations=iterations, window=window,
+                           window_from_init=window_from_init, projection=projection, jump_flood=jump_flood,
+                           generator=generator)
 
     def forward(self, target: torch.Tensor, sources: torch.Tensor,
                 mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

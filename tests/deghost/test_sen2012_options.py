@@ -41,9 +41,10 @@ def _saturated_static(s, border=4):
 def test_translation_recovers_the_shake_despite_moving_objects(shifts, device, dtype):
     s = _shaken(shifts, height=64, width=80, device=device, dtype=dtype)
     est = sen2012_translation(s.images, s.exposure, s.inverse_response.expand(1, 3, -1), reference=1)
-    # frame n shows the static scene at p + shifts[n]: it is sampled at p - shifts[n] to align with the reference
+    # align_mtb's convention: the shifts that realign the frames, as synthetic_stack records them
     assert est.dtype == torch.long and est.shape == (1, 3, 2)
-    assert est.tolist() == (-torch.tensor([shifts])).tolist()
+    assert est.tolist() == [shifts]
+    assert torch.equal(est, s.shifts.to(est.device))
 
 
 def test_translation_zero_for_aligned_frames_and_limits():
@@ -194,3 +195,29 @@ def test_authors_setting_reachable_and_fine_window_runs():
     assert bool(torch.isfinite(rad).all()) and torch.equal(aligned[:, 1], s.images[:, 1])
     rad2, _ = deghost_sen2012(s.images, s.exposure, s.inverse_response, fine_window=2, **kw)
     assert bool(torch.isfinite(rad2).all())
+
+
+def test_translation_matches_align_mtb_convention_and_checks_inputs():
+    """The returned shifts realign the frames with apply_shifts (align.mtb's convention); bad input raises."""
+    from torchhdr.align import apply_shifts
+    from torchhdr.core.errors import ExposureError, ValueRangeError
+
+    s = _shaken([[3, -2], [0, 0], [-4, 1]], height=64, width=80)
+    g = s.inverse_response.expand(1, 3, -1)
+    est = sen2012_translation(s.images, s.exposure, g)  # reference: the middle frame
+    aligned, _ = apply_shifts(s.images, est)
+    static = s.masks.all(1)[..., 6:-6, 6:-6].expand(-1, 3, -1, -1)  # (B, 3, h, w): no object, inside the shake
+    for k in (0, 2):  # the realigned frames agree with the reference where it is unclipped and static
+        ok = static & (s.images[:, 1, :, 6:-6, 6:-6] < 0.98) & (s.images[:, k, :, 6:-6, 6:-6] < 0.98)
+        ok &= (s.images[:, 1, :, 6:-6, 6:-6] > 0.02) & (s.images[:, k, :, 6:-6, 6:-6] > 0.02)
+        corr_before = torch.corrcoef(torch.stack([s.images[:, k, :, 6:-6, 6:-6][ok], s.images[:, 1, :, 6:-6, 6:-6][ok]]))
+        corr_after = torch.corrcoef(torch.stack([aligned[:, k, :, 6:-6, 6:-6][ok], s.images[:, 1, :, 6:-6, 6:-6][ok]]))
+        assert float(corr_after[0, 1]) > float(corr_before[0, 1]) + 0.1, (k, corr_before, corr_after)
+    bad = s.images.clone()
+    bad[0, 0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueRangeError):
+        sen2012_translation(bad, s.exposure, g)
+    with pytest.raises(ExposureError):
+        sen2012_translation(s.images, -s.exposure, g)
+    with pytest.raises(ConfigError, match="reference"):
+        sen2012_translation(s.images, s.exposure, g, reference=5)

@@ -237,18 +237,20 @@ def sen2012_sources(images: torch.Tensor, exposure: torch.Tensor, response: torc
     return z.clamp(0.0, 1.0), mask
 
 
-def sen2012_translation(images: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, *, reference: int,
-                        max_shift: int = 8, levels: int | None = None) -> torch.Tensor:
+def sen2012_translation(images: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, *,
+                        reference: int | None = None, max_shift: int = 8, levels: int | None = None) -> torch.Tensor:
     """Global integer translation of every frame onto the reference (camera shake), robust to moving objects.
 
-    ``(B, N, C, H, W), (B, N), (B, C, L) -> (B, N, 2)`` long ``(dx, dy)``: frame ``n`` sampled at ``p + (dx, dy)``
-    matches the reference at ``p`` (0 for the reference). Each frame is re-exposed to the reference exposure
-    (:func:`sen2012_sources`) and compared, in grey values, only where both are informative (the reference neither
-    black nor saturated, the re-exposure not masked); the cost of a shift is the mean truncated absolute difference
-    ``min(|d|, 0.1)`` over those pixels, so that moving objects (a roughly constant penalty for every shift) do not
-    pull the estimate. Coarse to fine over a 2x pyramid: exhaustive search within ``max_shift`` at the coarsest
-    level, +-3 pixels around the doubled estimate on each finer one (a coarse level only sees the shift to about
-    a pixel of its own, and the noise of a brightened short exposure can add one more).
+    ``(B, N, C, H, W), (B, N), (B, C, L) -> (B, N, 2)`` long ``(dx, dy)`` in the convention of
+    :func:`~torchhdr.align.align_mtb`: translating frame ``n`` by its shift (``out(p) = frame(p - s)``,
+    :func:`~torchhdr.align.apply_shifts`) realigns it with the reference (0 for the reference). Each frame is
+    re-exposed to the reference exposure (:func:`sen2012_sources`) and compared, in grey values, only where both
+    are informative (the reference neither black nor saturated, the re-exposure not masked); the cost of a shift is
+    the mean truncated absolute difference ``min(|d|, 0.1)`` over those pixels, so that moving objects (a roughly
+    constant penalty for every shift) do not pull the estimate. Coarse to fine over a 2x pyramid: exhaustive search
+    within ``max_shift`` at the coarsest level, +-3 pixels around the doubled estimate on each finer one (a coarse
+    level only sees the shift to about a pixel of its own, and the noise of a brightened short exposure can add one
+    more).
 
     Why (not in the paper): where the reference is saturated or black nothing anchors the patch search to the
     reference grid -- the re-exposed target there is made of the frame itself, so the frame's own unshifted patches
@@ -256,21 +258,43 @@ def sen2012_translation(images: torch.Tensor, exposure: torch.Tensor, response: 
     shake). Removing the global translation first leaves PatchMatch only the scene motion.
 
     Args:
-        images: ``(B, N, C, H, W)`` in [0, 1]; exposure ``(B, N)``; response ``(B, C, L)``.
-        reference: reference frame index (in ``[0, N)``).
+        images: ``(B, N, C, H, W)`` in [0, 1]; exposure ``(B, N)`` seconds; response: inverse response
+            ``(B, C, L)`` (or broadcastable, as :func:`deghost_sen2012`).
+        reference: reference frame index (negative counts from the end); None = middle frame ``N // 2``.
         max_shift: largest ``|dx|``, ``|dy|`` searched, in pixels (>= 0).
         levels: pyramid levels (None: as many as keep the coarsest short side >= 16 px and its range >= 2 px).
 
     Returns:
         shifts ``(B, N, 2)`` long.
 
+    Raises:
+        ShapeError / DTypeError / ValueRangeError: bad stack. ExposureError: bad exposure times. ConfigError: bad
+        arguments.
+
     Example:
         >>> g = torch.linspace(0, 1, 256).expand(1, 1, 256)
-        >>> x = torch.rand(1, 1, 40, 48, generator=torch.Generator().manual_seed(0)) * 0.8 + 0.1
-        >>> z = torch.stack([x, torch.roll(x, (2, -3), (2, 3))], 1)  # frame 1 = frame 0 moved by dy=2, dx=-3
-        >>> sen2012_translation(z, torch.ones(1, 2), g, reference=0)[0, 1].tolist()
-        [-3, 2]
+        >>> x = torch.rand(1, 1, 1, 40, 48, generator=torch.Generator().manual_seed(0)) * 0.8 + 0.1
+        >>> z = torch.cat([x, torch.roll(x, (2, -3), (3, 4))], 1)  # frame 1 = frame 0 moved by dx=-3, dy=2
+        >>> sen2012_translation(z, torch.ones(1, 2), g, reference=0)[0, 1].tolist()  # translate it back
+        [3, -2]
     """
+    check_stack(images)
+    b, n, c, _, _ = images.shape
+    ref = n // 2 if reference is None else check_int(reference, "reference", minimum=-n, maximum=n - 1) % n
+    check_tensor(response, "response")
+    check_same_device("images", images, "response", response)
+    lut = check_response(response, b, c)
+    exposure = check_exposure(exposure, b, n)
+    check_same_device("images", images, "exposure", exposure)
+    if levels is not None:
+        check_int(levels, "levels", minimum=0)
+    return -_translation(images, exposure, lut, reference=ref, max_shift=max_shift, levels=levels)
+
+
+def _translation(images: torch.Tensor, exposure: torch.Tensor, response: torch.Tensor, *, reference: int,
+                 max_shift: int, levels: int | None) -> torch.Tensor:
+    """:func:`sen2012_translation` without checks, as offsets ``d``: frame ``n`` at ``p + d`` matches the
+    reference at ``p`` (the sampling offsets of :func:`_shift_frames`; ``d = -shift``)."""
     b, n, _c, h, w = images.shape
     dev = images.device
     out = torch.zeros(b, n, 2, dtype=torch.long, device=dev)
@@ -749,7 +773,7 @@ def deghost_sen2012(
     iters = sen2012_iterations(len(sizes), coarse=iterations_coarse, fine=iterations_fine, schedule=schedule)
     inside = None
     if prealign is not None and prealign > 0 and kk > 0:
-        shifts = sen2012_translation(z_full, t, lut, reference=ref, max_shift=prealign)
+        shifts = _translation(z_full, t, lut, reference=ref, max_shift=prealign, levels=None)
         z_full, inside = _shift_frames(z_full, shifts)
     valid_full = torch.cat([(z_full > CLIP_EPS).all(2, keepdim=True), (z_full < 1.0 - CLIP_EPS).all(2, keepdim=True)],
                            dim=2)  # (B, N, 2, H, W)

@@ -751,6 +751,8 @@ def _search_robust(pyr: list[torch.Tensor], i_ref, i_mov, centre: torch.Tensor, 
             frac = _robust_score(_errors_local(ref, mov, best, _NINE_CENTRE, True), _min_valid(g[0].numel()))
             j = frac.argmin(dim=1)
             best, score = best + offs[j], frac[rows, j]
+            if not bool(j.any()):  # every pair kept its shift: the next round would repeat this one exactly
+                break
     return best, score
 
 

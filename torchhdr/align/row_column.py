@@ -307,6 +307,8 @@ def align_row_column(
                                   for i, mv in ((i_ref, False), (i_mov, True)))
             sx, nx = _ncc_shift(cr, cm, cx, max_shift)
             sy, ny = _ncc_shift(rr, rm, cy, max_shift)
+            if torch.equal(torch.stack([sx, sy], dim=1), est):  # unchanged: a further round would repeat this one
+                break
         rel = torch.stack([torch.where(nx > -1, sx, cx), torch.where(ny > -1, sy, cy)], dim=1)
         shifts[:, group] = (rel + prior).reshape(b, len(group), 2)
     return shifts

@@ -217,7 +217,10 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
     f64 = torch.float64
     p = math.log(bias) / math.log(0.5)
     # 1. linear min-max stretch over all channels and pixels (cv::Tonemap with gamma 1); the same scan validates
-    mn, mx = radiance.amin(dim=(1, 2, 3)), radiance.amax(dim=(1, 2, 3))  # (aminmax(dim) is ~10x slower on CPU)
+    if 0 < b <= 64:  # one full-tensor aminmax per image: one pass (aminmax(dim=...) is ~10x slower on CPU)
+        mn, mx = (torch.stack(v) for v in zip(*(torch.aminmax(radiance[i]) for i in range(b))))
+    else:
+        mn, mx = radiance.amin(dim=(1, 2, 3)), radiance.amax(dim=(1, 2, 3))
     if value_checks_enabled():
         lo_v, hi_v = torch.stack([mn.min(), mx.max()]).tolist()  # NaN propagates, +-Inf shows at an end
         if not (math.isfinite(lo_v) and math.isfinite(hi_v) and lo_v >= 0.0):

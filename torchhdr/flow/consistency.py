@@ -57,6 +57,11 @@ def flow_consistency(
     nl_sigma_color: float = 0.025,
     nl_occlusion: bool = True,
     nl_last_warp: bool = True,
+    select_iterations: int = 0,
+    select_levels: int = 4,
+    select_radii: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 96),
+    select_refine: int = 1,
+    fill_threshold: float = 0.0,
 ) -> torch.Tensor:
     """Masks of the frame pixels whose flow to the reference is undone by the reverse flow.
 
@@ -71,7 +76,9 @@ def flow_consistency(
         alpha1, alpha2: relative (>= 0) and absolute (>= 0, squared pixels) tolerances of the round trip.
         pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma, epsilon,
             zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation, nl_sigma_space,
-            nl_sigma_color, nl_occlusion, nl_last_warp: of the reverse flow solve, as
+            nl_sigma_color, nl_occlusion, nl_last_warp,
+            select_iterations, select_levels, select_radii, select_refine, fill_threshold: of the reverse flow
+            solve, as
             :func:`~torchhdr.flow.flow_gradient_constancy` (use the forward flow's values).
 
     Returns:
@@ -94,7 +101,8 @@ def flow_consistency(
     """
     cfg = _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
                       gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
-                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
+                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp,
+                      select_iterations, select_levels, select_radii, select_refine, fill_threshold)
     check_positive(alpha1, "alpha1", allow_zero=True)
     check_positive(alpha2, "alpha2", allow_zero=True)
     check_stack(images)
@@ -144,13 +152,16 @@ class FlowConsistency(HDROp):
                  epsilon: float = 0.001, zeta: float = 0.002, omega: float = 1.8, presmooth: float = 0.5,
                  clip: float = 0.01, median: int = 0, normalise: bool = True, compile: bool = False,
                  nl_median: int = 5, nl_dilation: int = 2, nl_sigma_space: float = 4.0, nl_sigma_color: float = 0.025,
-                 nl_occlusion: bool = True, nl_last_warp: bool = True) -> None:
+                 nl_occlusion: bool = True, nl_last_warp: bool = True, select_iterations: int = 0,
+                 select_levels: int = 4, select_radii: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 96),
+                 select_refine: int = 1, fill_threshold: float = 0.0) -> None:
         super().__init__()
         if reference is not None:
             check_int(reference, "reference")
         _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
                     gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
-                    nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
+                    nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp,
+                    select_iterations, select_levels, select_radii, select_refine, fill_threshold)
         check_positive(alpha1, "alpha1", allow_zero=True)
         check_positive(alpha2, "alpha2", allow_zero=True)
         self._store_config(reference=reference, alpha1=alpha1, alpha2=alpha2, pyramid_factor=pyramid_factor,
@@ -159,7 +170,9 @@ class FlowConsistency(HDROp):
                            alpha=alpha, gamma=gamma, epsilon=epsilon, zeta=zeta, omega=omega, presmooth=presmooth,
                            clip=clip, median=median, normalise=normalise, compile=compile, nl_median=nl_median,
                            nl_dilation=nl_dilation, nl_sigma_space=nl_sigma_space, nl_sigma_color=nl_sigma_color,
-                           nl_occlusion=nl_occlusion, nl_last_warp=nl_last_warp)
+                           nl_occlusion=nl_occlusion, nl_last_warp=nl_last_warp, select_iterations=select_iterations,
+                           select_levels=select_levels, select_radii=select_radii,
+                           select_refine=select_refine, fill_threshold=fill_threshold)
 
     def forward(self, images: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
         return flow_consistency(images, flow, **self.get_config())

@@ -141,7 +141,12 @@ def flow_edges(flow: torch.Tensor, size: int, threshold: float) -> torch.Tensor:
     """``(B, 2, H, W) -> (B, 1, H, W)`` bool: pixels whose window of ``size`` pixels holds flows differing by more
     than ``threshold`` pixels in either component (where a median can change the flow)."""
     r = size // 2
-    hi = F.max_pool2d(flow, size, stride=1, padding=r)
-    lo = -F.max_pool2d(-flow, size, stride=1, padding=r)
+
+    def window_max(x: torch.Tensor) -> torch.Tensor:  # separable: rows, then columns (same as a square pool)
+        x = F.max_pool2d(x, (1, size), stride=1, padding=(0, r))
+        return F.max_pool2d(x, (size, 1), stride=1, padding=(r, 0))
+
+    hi = window_max(flow)
+    lo = -window_max(-flow)
     return ((hi - lo) > threshold).any(dim=1, keepdim=True)
 

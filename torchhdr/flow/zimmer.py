@@ -38,6 +38,15 @@ or the warped source contradicts the target). A background pixel next to a movin
 the similar-coloured visible background instead of the object's (the TV halo), and occluded pixels take the flow of
 their visible surroundings. Only pixels whose window holds flows differing by more than 0.25 px are filtered.
 
+Large displacements and occlusions (optional, ``select_iterations > 0``): after the solve of each of the
+``select_levels`` finest levels, every pixel near a flow discontinuity tries the flows of pixels at the distances
+``select_radii`` in 8 directions and keeps the one with the best exposure-invariant census match
+(:func:`torchhdr.flow.candidates.select_flow_candidates`, PatchMatch-style propagation), which moves the blurred
+motion boundaries of the coarse-to-fine solution back onto the image edges; at the finest level pixels left
+without a match (``fill_threshold``, mostly occlusions) take the flow of the most similar-coloured matched pixel
+among their nearest matched neighbours in the four axis directions (:func:`torchhdr.flow.candidates.
+fill_unmatched`), and ``select_refine`` warps of the solver then restore sub-pixel accuracy.
+
 Clipping (per channel): a channel value within ``clip`` of 0 or 1 in the target, or in the source at ``p + w(p)``,
 or a pixel that maps outside the source, contributes no data term; the mask is eroded by one pixel so that no
 derivative straddles a clipping edge. Reliability is computed at full resolution and carried
@@ -65,6 +74,7 @@ from ..core.checks import (
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..imf.histogram import apply_imf, imf_histogram
+from .candidates import fill_unmatched, select_flow_candidates
 from .refine import flow_edges, flow_visibility, weighted_median_flow
 
 __all__ = [
@@ -80,7 +90,8 @@ __all__ = [
 
 def _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma,
                 epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
-                nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp) -> dict:
+                nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp, select_iterations, select_levels,
+                select_radii, select_refine, fill_threshold) -> dict:
     eta = check_positive(pyramid_factor, "pyramid_factor")
     if not 0.5 <= eta <= 0.95:
         raise ConfigError(f"pyramid_factor: expected a number in [0.5, 0.95], got {pyramid_factor!r}")
@@ -117,7 +128,25 @@ def _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterati
         nl_sigma_color=check_positive(nl_sigma_color, "nl_sigma_color"),
         nl_occlusion=_check_bool(nl_occlusion, "nl_occlusion"),
         nl_last_warp=_check_bool(nl_last_warp, "nl_last_warp"),
+        select_iterations=check_int(select_iterations, "select_iterations", minimum=0),
+        select_levels=check_int(select_levels, "select_levels", minimum=1),
+        select_radii=_check_radii(select_radii),
+        select_refine=check_int(select_refine, "select_refine", minimum=0),
+        fill_threshold=_check_fill(fill_threshold),
     )
+
+
+def _check_radii(radii: object) -> tuple[int, ...]:
+    if not isinstance(radii, (tuple, list)) or not radii:
+        raise ConfigError(f"select_radii: expected a non-empty tuple of positive ints, got {radii!r}")
+    return tuple(check_int(r, "select_radii", minimum=1) for r in radii)
+
+
+def _check_fill(value: object) -> float:
+    t = check_positive(value, "fill_threshold", allow_zero=True)
+    if t >= 1.0:
+        raise ConfigError(f"fill_threshold: expected a census cost in [0, 1) (0 = off), got {value!r}")
+    return t
 
 
 def _check_bool(value: object, name: str) -> bool:
@@ -378,6 +407,21 @@ def _nl_median(src: torch.Tensor, tgt: torch.Tensor, flow: torch.Tensor, cfg: di
                                 sigma_color=cfg["nl_sigma_color"], visibility=vis, select=select)
 
 
+def _select_and_fill(src_sharp: torch.Tensor, tgt_sharp: torch.Tensor, level: torch.Tensor, c: int,
+                     flow: torch.Tensor, cfg: dict, runner) -> torch.Tensor:
+    """Candidate selection (and, at the finest level, the fill of unmatched pixels), then ``select_refine`` more
+    warps of the level. ``level``: the pyramid level (source, target, reliabilities concatenated)."""
+    fine = level.shape[-2:] == tgt_sharp.shape[-2:]
+    src, tgt = (src_sharp, tgt_sharp) if fine else (level[:, :c], level[:, c : 2 * c])
+    flow = select_flow_candidates(flow, src, tgt, radii=cfg["select_radii"], iterations=cfg["select_iterations"])
+    if fine and cfg["fill_threshold"] > 0:
+        flow = fill_unmatched(flow, src, tgt, threshold=cfg["fill_threshold"])
+    if cfg["select_refine"] > 0:
+        flow = _solve_level(level[:, :c], level[:, c : 2 * c], level[:, 2 * c : 3 * c], level[:, 3 * c :], flow,
+                            dict(cfg, warps=cfg["select_refine"]), runner)
+    return flow
+
+
 def _median(flow: torch.Tensor, size: int) -> torch.Tensor:
     """``size x size`` median filter of each flow component (replicated borders)."""
     b, c, h, w = flow.shape
@@ -420,6 +464,11 @@ def flow_gradient_constancy(
     nl_sigma_color: float = 0.025,
     nl_occlusion: bool = True,
     nl_last_warp: bool = True,
+    select_iterations: int = 0,
+    select_levels: int = 4,
+    select_radii: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 96),
+    select_refine: int = 1,
+    fill_threshold: float = 0.0,
 ) -> torch.Tensor:
     """Exposure-invariant dense optical flow from the target (reference) to the source (Zimmer et al. 2011).
 
@@ -460,6 +509,17 @@ def flow_gradient_constancy(
             warping residual, Sun et al. 2010 eq. 9), so that occluded pixels do not vote.
         nl_last_warp: apply the median only after the last warp of each level (about three times cheaper than
             after every warp, as in Sun et al.; after every warp is slightly more accurate).
+        select_iterations: rounds of discrete candidate selection (:func:`torchhdr.flow.candidates.
+            select_flow_candidates`: pixels near flow discontinuities try the flows of pixels at ``select_radii``
+            in 8 directions and keep the best census match) after the solve of each of the ``select_levels``
+            finest levels; 0 = off (default; about 4-9 times the run time of the plain solver).
+        select_levels: number of the finest pyramid levels where candidate selection runs (>= 1).
+        select_radii: candidate distances (pixels of the level, positive ints).
+        select_refine: warps of the variational solver re-run on the level after the selection (0 = none).
+        fill_threshold: at the finest level, after the selection, pixels whose aggregated census cost exceeds
+            this (in [0, 1); 0 = off) take the flow of the nearest matched pixel left, right, above or below that
+            is most similar in colour (:func:`torchhdr.flow.candidates.fill_unmatched`: occlusions); needs
+            ``select_iterations > 0``.
 
     Returns:
         flow ``(B, 2, H, W)``, dtype and device of ``target``.
@@ -492,7 +552,8 @@ def flow_gradient_constancy(
     """
     cfg = _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
                       gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
-                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
+                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp,
+                      select_iterations, select_levels, select_radii, select_refine, fill_threshold)
     for name, x in (("source", source), ("target", target)):
         check_float(x, name)
         if x.dim() != 4:
@@ -517,6 +578,7 @@ def _flow_pairs(source: torch.Tensor, target: torch.Tensor, cfg: dict) -> torch.
         stack = torch.stack([tgt, src], dim=1)
         tau = imf_histogram(stack, reference=0)
         src = apply_imf(tau, stack)[:, 1]
+    src_sharp, tgt_sharp = src, tgt
     src, tgt = _blur(src, cfg["presmooth"]), _blur(tgt, cfg["presmooth"])
     sizes = flow_pyramid_sizes(h, w, pyramid_factor=cfg["pyramid_factor"], min_size=cfg["min_size"],
                                max_levels=cfg["max_levels"])
@@ -533,6 +595,8 @@ def _flow_pairs(source: torch.Tensor, target: torch.Tensor, cfg: dict) -> torch.
             flow = flow * torch.tensor([lw / pw, lh / ph], dtype=work, device=flow.device).reshape(1, 2, 1, 1)
         flow = _solve_level(level[:, :c], level[:, c : 2 * c], level[:, 2 * c : 3 * c], level[:, 3 * c :], flow,
                             cfg, runner)
+        if cfg["select_iterations"] > 0 and (lh, lw) in sizes[: cfg["select_levels"]]:
+            flow = _select_and_fill(src_sharp, tgt_sharp, level, c, flow, cfg, runner)
     return flow.to(target.dtype)
 
 
@@ -562,6 +626,11 @@ def flow_to_reference(
     nl_sigma_color: float = 0.025,
     nl_occlusion: bool = True,
     nl_last_warp: bool = True,
+    select_iterations: int = 0,
+    select_levels: int = 4,
+    select_radii: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 96),
+    select_refine: int = 1,
+    fill_threshold: float = 0.0,
 ) -> torch.Tensor:
     """Flow of every frame of a stack to the reference frame (:func:`flow_gradient_constancy` per pair).
 
@@ -574,7 +643,9 @@ def flow_to_reference(
         reference: index of the reference frame (negative counts from the end); None = middle frame ``N // 2``.
         pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma, epsilon,
             zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation, nl_sigma_space,
-            nl_sigma_color, nl_occlusion, nl_last_warp: as :func:`flow_gradient_constancy`.
+            nl_sigma_color, nl_occlusion, nl_last_warp,
+            select_iterations, select_levels, select_radii, select_refine, fill_threshold: as
+            :func:`flow_gradient_constancy`.
 
     Returns:
         flow ``(B, N, 2, H, W)``, dtype and device of ``images``.
@@ -589,7 +660,8 @@ def flow_to_reference(
     """
     cfg = _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
                       gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
-                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
+                      nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp,
+                      select_iterations, select_levels, select_radii, select_refine, fill_threshold)
     check_stack(images)
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
@@ -657,20 +729,28 @@ class FlowGradientConstancy(HDROp):
         nl_sigma_color: float = 0.025,
         nl_occlusion: bool = True,
         nl_last_warp: bool = True,
+        select_iterations: int = 0,
+        select_levels: int = 4,
+        select_radii: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 96),
+        select_refine: int = 1,
+        fill_threshold: float = 0.0,
     ) -> None:
         super().__init__()
         if reference is not None:
             check_int(reference, "reference")
         _check_args(pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha,
                     gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
-                    nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp)
+                    nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp,
+                    select_iterations, select_levels, select_radii, select_refine, fill_threshold)
         self._store_config(reference=reference, pyramid_factor=pyramid_factor, min_size=min_size,
                            max_levels=max_levels, warps=warps, fixed_point_iterations=fixed_point_iterations,
                            sor_iterations=sor_iterations, alpha=alpha, gamma=gamma, epsilon=epsilon, zeta=zeta,
                            omega=omega, presmooth=presmooth, clip=clip, median=median, normalise=normalise,
                            compile=compile, nl_median=nl_median, nl_dilation=nl_dilation,
                            nl_sigma_space=nl_sigma_space, nl_sigma_color=nl_sigma_color, nl_occlusion=nl_occlusion,
-                           nl_last_warp=nl_last_warp)
+                           nl_last_warp=nl_last_warp, select_iterations=select_iterations,
+                           select_levels=select_levels, select_radii=select_radii,
+                           select_refine=select_refine, fill_threshold=fill_threshold)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return flow_to_reference(images, **self.get_config())

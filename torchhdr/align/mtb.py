@@ -275,6 +275,26 @@ def _threshold(g: torch.Tensor, med: torch.Tensor, exclude: int) -> tuple[torch.
 _SCALAR_THRESHOLD_PIXELS = 1 << 14
 
 
+def _above_bytes(x: torch.Tensor, level: int, out: torch.Tensor) -> torch.Tensor:
+    """``x > level`` as 0 / 1 bytes into ``out`` (uint8, may be ``x``): ``clamp(x, level, level + 1) - level``, a
+    vectorised uint8 kernel with a scalar level (several times faster than a uint8 comparison on CPU)."""
+    if level >= 255:
+        return out.zero_()
+    if level < 0:
+        return out.fill_(1)
+    return torch.clamp(x, level, level + 1, out=out).sub_(level)
+
+
+def _below_bytes(x: torch.Tensor, level: int, out: torch.Tensor) -> torch.Tensor:
+    """``x < level`` as 0 / 1 bytes into ``out`` (uint8): ``level - clamp(x, level - 1, level)`` (see
+    :func:`_above_bytes`)."""
+    if level <= 0:
+        return out.zero_()
+    if level > 255:
+        return out.fill_(1)
+    return torch.clamp(x, level - 1, level, out=out).neg_().add_(level)  # uint8 wraps: level - clamp
+
+
 def _threshold_words(g: torch.Tensor, med: torch.Tensor, exclude: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Packed (:func:`_pack`) threshold and exclusion bitmaps of :func:`_threshold`: ``(M, H, W) -> (M, H, K)``.
 
@@ -292,15 +312,8 @@ def _threshold_words(g: torch.Tensor, med: torch.Tensor, exclude: int) -> tuple[
     for i, level in enumerate(med.reshape(-1).tolist()):
         t = min(level, 255)
         lo, hi = max(0, min(level - exclude, 255)), min(level + exclude, 255)
-        if t >= 255:  # nothing lies above 255
-            tb[i].zero_()
-        else:
-            torch.clamp(g[i], t, t + 1, out=tb[i]).sub_(t)
-        r = hi - lo
-        if r >= 255:  # the band covers every level
-            eb[i].zero_()
-        else:
-            torch.sub(g[i], lo, out=eb[i]).clamp_(r, r + 1).sub_(r)
+        _above_bytes(g[i], t, tb[i])
+        _above_bytes(torch.sub(g[i], lo, out=eb[i]), hi - lo, eb[i])  # (g - lo) mod 256 > hi - lo
     return _pack(tb.view(torch.bool)), _pack(eb.view(torch.bool))
 
 

@@ -34,6 +34,8 @@ from ..core.registry import HDROp, register_op
 from .mtb import (
     _OVERLAP_RATIO,
     MTB_PAIRS,
+    _above_bytes,
+    _below_bytes,
     _check_exclude,
     _exclude_levels,
     _grey,
@@ -73,20 +75,14 @@ def _levels(med: torch.Tensor, exclude: int) -> tuple[torch.Tensor, torch.Tensor
 def _axis_counts(g: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, dim: int) -> torch.Tensor:
     """White (``g > hi``) and black (``g < lo``) counts of ``g`` ``(M, H, W)`` uint8 summed over ``dim``:
     ``(M, 2, W)`` for ``dim=1``, ``(M, 2, H)`` for ``dim=2``, float64 (exact integer counts). On CPU the 0 / 1
-    bytes come from uint8 arithmetic with scalar levels (``clamp(g, hi, hi + 1) - hi``, ``lo - clamp(g, lo - 1,
-    lo)``), several times faster than uint8 comparisons with a broadcast level."""
+    bytes come from uint8 arithmetic with scalar levels (:func:`~torchhdr.align.mtb._above_bytes`), several times
+    faster than uint8 comparisons with a broadcast level."""
     acc = torch.int32
     if g.device.type == "cpu" and g.shape[0] <= 64:
         white, black = torch.empty_like(g), torch.empty_like(g)
         for i, (h_, l_) in enumerate(zip(hi.reshape(-1).tolist(), lo.reshape(-1).tolist())):
-            if h_ >= 255:
-                white[i].zero_()
-            else:
-                torch.clamp(g[i], h_, h_ + 1, out=white[i]).sub_(h_)
-            if l_ <= 0:
-                black[i].zero_()
-            else:
-                torch.clamp(g[i], l_ - 1, l_, out=black[i]).neg_().add_(l_)  # uint8: l - clamp, 0 or 1
+            _above_bytes(g[i], h_, white[i])
+            _below_bytes(g[i], l_, black[i])
     else:
         white, black = (g > hi).view(torch.uint8), (g < lo).view(torch.uint8)
     return torch.stack([_byte_sum(white, dim, acc), _byte_sum(black, dim, acc)], dim=1).to(torch.float64)

@@ -26,6 +26,9 @@ shared machine hits all of them alike instead of biasing their ratio:
 * ``align_mtb`` / ``align_row_column``: torchhdr ``align_mtb`` (robust default) / ``align_row_column`` on frames
   translated by known shifts (``SHAKE``) vs OpenCV ``AlignMTB`` (its defaults) on the same frames: grey conversion
   plus ``calculateShift`` of every frame against the middle one; quality = fraction of shifts recovered exactly.
+  ``align_mtb_u8`` / ``align_row_column_u8``: the same, with torchhdr given the frames as uint8 codes
+  ``(B, N, 3, H, W)`` (the bytes OpenCV is given, planar instead of interleaved BGR): no float stack to read and
+  no value check.
 * ``fuse_mertens``: torchhdr ``fuse_mertens`` with the ``opencv`` preset (configs/ops/fusion/opencv.yaml) vs OpenCV
   ``createMergeMertens().process`` (its defaults: contrast 1, saturation 1, exposure 0) on the same 8-bit frames;
   colour-hdri has no exposure fusion. The row also reports each library's peak extra memory (RSS sampled every
@@ -122,7 +125,7 @@ SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
 ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf", "align_mtb", "align_row_column",
-           "fuse_mertens", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
+           "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -259,7 +262,7 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
     """For each library: ``(setup, call)`` or a string saying why it is not available."""
     calls: dict[str, Any] = {}
     nothing = lambda: None  # noqa: E731
-    if op in ("align_mtb", "align_row_column"):
+    if op in ("align_mtb", "align_row_column", "align_mtb_u8", "align_row_column_u8"):
         return _align_calls(op, s)
     if op == "fuse_mertens":
         return _fusion_calls(s)
@@ -417,8 +420,10 @@ def _align_calls(op: str, s: Scene) -> dict[str, Any]:
     nothing = lambda: None  # noqa: E731
     calls: dict[str, Any] = {}
     imgs, cv_stacks, _ = shaken_scene(s)
+    if op.endswith("_u8"):  # the 8-bit codes themselves (the frames are quantised: exact)
+        imgs = imgs.mul(255.0).round_().to(torch.uint8)
     try:
-        fn = _torch_op(op)
+        fn = _torch_op(op.removesuffix("_u8"))
     except Exception as exc:
         calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
     else:
@@ -718,7 +723,7 @@ def _lut_rmse(s: Scene, lut: np.ndarray) -> float:
 
 
 def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
-    if op in ("align_mtb", "align_row_column"):  # fraction of non-reference frames whose shift is exact
+    if op.startswith("align_"):  # fraction of non-reference frames whose shift is exact
         est = out.detach().cpu().numpy() if lib == "torchhdr" else np.asarray(out)
         true = shake_shifts(s.frames)
         others = [i for i in range(s.frames) if i != s.frames // 2]
@@ -773,9 +778,9 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
         return "ms", 1000.0  # issue 3 (absolute: no baseline has IMFs)
     if op == "robertson" and size == "1024x768":
         return "ratio_opencv", 0.5  # issue 3
-    if op == "align_mtb" and size == "4000x3000":
+    if op in ("align_mtb", "align_mtb_u8") and size == "4000x3000":
         return "ratio_opencv", 1.0  # issue 4
-    if op == "align_row_column" and size == "4000x3000":
+    if op in ("align_row_column", "align_row_column_u8") and size == "4000x3000":
         return "ratio_opencv", 0.2  # issue 4 (vs cv2.AlignMTB)
     if op == "fuse_mertens":
         return "ratio_opencv", 0.8  # issue 5, at 1024x768 and 4000x3000 (N = 3)
@@ -796,6 +801,8 @@ NOTES = {
     "batch": "calibrate+merge+tonemap; baselines loop over the stacks",
     "align_mtb": "align_mtb (robust default) vs cv2.AlignMTB grey + calculateShift, shaken frames",
     "align_row_column": "align_row_column (Guthier) vs cv2.AlignMTB grey + calculateShift, shaken frames",
+    "align_mtb_u8": "align_mtb on uint8 codes (the bytes cv2 gets) vs cv2.AlignMTB grey + calculateShift",
+    "align_row_column_u8": "align_row_column on uint8 codes (the bytes cv2 gets) vs cv2.AlignMTB grey + calculateShift",
     "fuse_mertens": "fuse_mertens preset opencv vs cv2.MergeMertens defaults; peak extra memory in the JSON",
     "deghost_flow": f"flow_to_reference (deghost_flow.yaml args) + merge_flow, stack 0 cropped to <= "
                     f"{DEGHOST_MAX_SIDE}px (no baseline has a deghosting merge)",

@@ -199,7 +199,7 @@ def test_bad_input_raises_typed_errors():
     with pytest.raises(ShapeError, match="B, N, C, H, W"):
         align_mtb(x[0])
     with pytest.raises(DTypeError):
-        align_mtb((x * 255).to(torch.uint8))
+        align_mtb((x * 255).to(torch.int16))  # uint8 codes are accepted (tests/align/test_uint8_codes.py)
     with pytest.raises(ValueRangeError):
         align_mtb(x + 1.0)
     with pytest.raises(ConfigError, match="method"):

@@ -38,6 +38,11 @@ wrapping difference ``(g - lo) mod 256 > hi - lo``), several times faster than u
 sample of rows build bitmaps for the compared rows only (:func:`_sampled_counts`: the reference's sampled rows and
 the moving frame's rows they meet under each candidate), so the full-resolution frames are never thresholded,
 packed or shifted as a whole; their medians still come from the full histograms.
+
+uint8 input: frames may also be given as their 8-bit codes ``z = 255 x`` (``(B, N, C, H, W)`` uint8, as read from
+8-bit files; the bytes ``cv2.AlignMTB`` is given). There is then no float stack to read and no value check (every
+code is valid); the grey levels come from int16 fixed-point arithmetic in cache-sized blocks (:func:`_grey_codes`),
+exactly OpenCV's ``cvtColor`` (``"opencv"``: the same grey as the float frames ``z / 255``).
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from ..core.checks import (
     _INT_VIEW,
     check_choice,
     check_float,
+    check_frames,
     check_int,
     check_ndim,
     check_positive,
@@ -104,8 +110,14 @@ def mtb_grey(images: torch.Tensor, *, method: str = "robust") -> torch.Tensor:
     ``COLOR_RGB2GRAY`` on BGR data, so the weights fall on B, G, R (0.299 B + 0.587 G + 0.114 R) in 15-bit fixed
     point. One channel is quantised as is; other channel counts are averaged after quantisation.
 
+    uint8 frames are taken as the codes ``z = 255 x`` (as read from 8-bit files): no value pass and no float
+    copy. ``"opencv"`` gives exactly the grey of the float frames ``z / 255``; ``"robust"`` uses the same 15-bit
+    fixed-point weights in RGB order, ``(9798 R + 19235 G + 3735 B + 16384) >> 15`` (``cvtColor`` RGB2GRAY), which
+    differs from the float luma by one level for 0.12% of the 2^24 RGB triplets (the alignment sees the same
+    bitmaps up to those pixels).
+
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)``, float in [0, 1] or uint8 codes (``255 x``; no value pass).
         method: ``"robust"`` or ``"opencv"`` (see above).
 
     Returns:
@@ -172,6 +184,8 @@ def _checked_grey(images: torch.Tensor, method: str) -> torch.Tensor:
     value check) and its grey conversion run while the block is in cache, so the float input is read from memory
     once instead of twice. Elsewhere: ``check_stack`` then :func:`_grey`.
     """
+    if not images.is_floating_point():  # uint8 codes: every value is valid (other dtypes raise)
+        return _grey(check_frames(images), method)
     check_float(images, "images")
     check_ndim(images, 5, "images", "(B, N, C, H, W)")
     b, n, _, h, w = images.shape
@@ -188,7 +202,9 @@ def _checked_grey(images: torch.Tensor, method: str) -> torch.Tensor:
 
 def _grey(images: torch.Tensor, method: str) -> torch.Tensor:
     """``(B, N, C, H, W)`` -> ``(B, N, H, W)`` uint8 grey levels (exact integer arithmetic carried in float: every
-    intermediate is an integer below 2^24)."""
+    intermediate is an integer below 2^24; uint8 codes: :func:`_grey_codes`)."""
+    if images.dtype == torch.uint8:
+        return _grey_codes(images, method)
     c = images.shape[2]
     work = torch.float64 if images.dtype == torch.float64 else torch.float32
     if method == "robust" and c == 3:  # one rounding of the float luma (4 passes instead of 12)
@@ -211,6 +227,81 @@ def _grey(images: torch.Tensor, method: str) -> torch.Tensor:
     for ch in range(1, c):
         total += q(ch)
     return total.add_(c // 2).div_(c).floor_().to(torch.uint8)
+
+
+#: BT.601 luma weights in OpenCV's 15-bit fixed point (cvtColor RGB2GRAY: R, G, B)
+_LUMA_FIXED = (9798, 19235, 3735)
+#: CPU: uint8 grey conversion in blocks of about this many pixels (int16 temporaries stay in cache)
+_CODE_BLOCK = 1 << 17
+
+
+def _fixed_luma(r: torch.Tensor, g: torch.Tensor, b: torch.Tensor, weights: tuple[int, int, int],
+                out: torch.Tensor, tmp: list[torch.Tensor]) -> None:
+    """``out = (w0 r + w1 g + w2 b + 16384) >> 15`` exactly, for uint8 ``r, g, b`` and 15-bit weights summing
+    to 32768, with int16 temporaries ``tmp`` (5 tensors of ``r``'s shape; int16 arithmetic is several times
+    faster than int32 here and needs no widening copies).
+
+    Each weight is split as ``256 h + l``: ``S = 256 H + L`` with ``H = sum h_k c_k + 64`` (at most 32449) and
+    ``L = sum l_k c_k``; ``floor(S / 2^15) = floor((H + floor(L / 256)) / 128)``. ``L`` itself can exceed int16,
+    so the one low weight of at least 128 (there is at most one, the weights sum to 128 * 256) contributes its
+    ``128 c`` after a first halving: ``floor(L / 256) = floor((floor(L' / 128) + c) / 2)``, ``L' <= 32640``.
+    Verified for all 2^24 triplets in the tests."""
+    cr, cg, cb, hi, lo = tmp
+    cr.copy_(r)
+    cg.copy_(g)
+    cb.copy_(b)
+    chans = (cr, cg, cb)
+    torch.mul(cr, weights[0] >> 8, out=hi)
+    hi.add_(cg, alpha=weights[1] >> 8).add_(cb, alpha=weights[2] >> 8).add_(64)
+    low = [wt & 255 for wt in weights]
+    big = [k for k in range(3) if low[k] >= 128]
+    for k in big:
+        low[k] -= 128
+    torch.mul(cr, low[0], out=lo)
+    lo.add_(cg, alpha=low[1]).add_(cb, alpha=low[2]).bitwise_right_shift_(7)
+    for k in big:
+        lo.add_(chans[k])
+    lo.bitwise_right_shift_(1)
+    hi.add_(lo).bitwise_right_shift_(7)
+    out.copy_(hi)
+
+
+def _grey_codes(images: torch.Tensor, method: str, out: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, N, C, H, W)`` uint8 codes -> ``(B, N, H, W)`` uint8 grey levels.
+
+    Three channels: BT.601 luma in OpenCV's 15-bit fixed point, ``(9798 R + 19235 G + 3735 B + 16384) >> 15``
+    (``"robust"``, RGB order) or with the weights on B, G, R (``"opencv"``: exactly ``cvtColor(COLOR_RGB2GRAY)``
+    of BGR data, as :func:`mtb_grey` computes from float frames). One channel: the codes. Other counts: the
+    rounded mean of the codes. ``out``: an optional ``(B, N, H, W)`` uint8 tensor (may be a view) to write."""
+    b, n, c, h = images.shape[:4]
+    rest = tuple(images.shape[4:])  # (W,), or any trailing layout of a strided view (row / column bands)
+    w = math.prod(rest)
+    if out is None:
+        out = torch.empty(b, n, h, *rest, dtype=torch.uint8, device=images.device)
+    if c == 1:
+        out.copy_(images[:, :, 0])
+        return out
+    if c != 3:
+        total = images[:, :, 0].to(torch.int32)
+        for ch in range(1, c):
+            total += images[:, :, ch]
+        out.copy_(total.add_(c // 2).div_(c, rounding_mode="floor"))
+        return out
+    weights = _LUMA_FIXED if method == "robust" else _LUMA_FIXED[::-1]
+    if images.device.type != "cpu" or h * w <= _CODE_BLOCK:  # whole frames at once
+        tmp = [torch.empty(b, n, h, *rest, dtype=torch.int16, device=images.device) for _ in range(5)]
+        _fixed_luma(images[:, :, 0], images[:, :, 1], images[:, :, 2], weights, out, tmp)
+        return out
+    rows = max(1, _CODE_BLOCK // max(w, 1))
+    tmp = [torch.empty(rows, *rest, dtype=torch.int16) for _ in range(5)]
+    for i in range(b):
+        for j in range(n):
+            f = images[i, j]
+            for y in range(0, h, rows):
+                y1 = min(h, y + rows)
+                _fixed_luma(f[0, y:y1], f[1, y:y1], f[2, y:y1], weights, out[i, j, y:y1],
+                            [t[: y1 - y] for t in tmp])
+    return out
 
 
 def _downsample(g: torch.Tensor, method: str) -> torch.Tensor:
@@ -337,7 +428,7 @@ def mtb_bitmaps(
     ``HW // 2``, as in ``cv2.AlignMTB.computeBitmaps``).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)``, float in [0, 1] or uint8 codes (``255 x``; no value pass).
         exclude_range: half-width of the noise band around the median, in [0, 1] units (rounded to 8-bit levels;
             ``4 / 255`` is OpenCV's default 4).
         method: ``"robust"`` or ``"opencv"``.
@@ -827,11 +918,12 @@ def mtb_shift(
         >>> torch.equal(shifts, s.shifts), bool((quality > 0.9).all())
         (True, True)
     """
-    check_float(images, "images")
+    if not images.is_floating_point():
+        check_frames(images)  # uint8 codes pass; other dtypes raise
     check_ndim(images, 5, "images", "(B, N, C, H, W)")
     b, n, _, h, w = images.shape
     if n <= 1 or b * h * w == 0:  # nothing to align (N = 0 raises here)
-        check_stack(images)
+        check_frames(images)
         grey = None
     else:  # value check fused with the grey conversion
         check_choice(method, "method", MTB_METHODS)
@@ -909,7 +1001,9 @@ def align_mtb(
     thresholds over the overlap for small frames and neighbour chaining (module docstring).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] (RGB, grey, or any channel count).
+        images: exposure stack ``(B, N, C, H, W)`` (RGB, grey, or any channel count), float in [0, 1] or uint8
+            codes (``255 x``, as read from 8-bit files: no float copy and no value pass; grey levels as
+            :func:`mtb_grey`).
         method: ``"robust"`` or ``"opencv"``.
         max_bits: number of pyramid levels at most (OpenCV's ``max_bits``; shifts up to ``2^max_bits - 1`` for
             ``"opencv"``).

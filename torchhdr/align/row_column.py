@@ -26,9 +26,11 @@ two frames' samples on mostly the same scene content. Measured on 8 shaken 4000x
 
 from __future__ import annotations
 
+import sys
+
 import torch
 
-from ..core.checks import check_choice, check_int, check_stack
+from ..core.checks import check_choice, check_frames, check_int
 from ..core.errors import ConfigError
 from ..core.registry import HDROp, register_op
 from .mtb import (
@@ -39,6 +41,7 @@ from .mtb import (
     _check_exclude,
     _exclude_levels,
     _grey,
+    _grey_codes,
     _median_of,
     _medians,
     _overlap_medians,
@@ -90,9 +93,19 @@ def _axis_counts(g: torch.Tensor, hi: torch.Tensor, lo: torch.Tensor, dim: int) 
 
 def _byte_sum(x: torch.Tensor, dim: int, acc: torch.dtype) -> torch.Tensor:
     """Sum of 0 / 1 bytes ``x`` ``(M, H, W)`` over ``dim``. Column sums (``dim=1``) add groups of 255 rows in
-    uint8 (exact: at most 255 per group; no widening copy of the bytes), then the group sums in ``acc``."""
+    uint8 (exact: at most 255 per group; no widening copy of the bytes), then the group sums in ``acc``. Row
+    sums (``dim=2``) of a contiguous ``x`` with ``W % 8 == 0`` add the bytes as int64 words, groups of up to 255
+    words (each byte lane then holds at most 255), and the 8 lanes of each group sum at the end."""
     if dim != 1:
-        return x.sum(dim=dim, dtype=acc)
+        m, h, w = x.shape
+        if w % 8 or not x.is_contiguous() or sys.byteorder != "little" or x.numel() == 0:
+            return x.sum(dim=dim, dtype=acc)
+        words = x.view(torch.int64).reshape(m, h, w // 8)
+        total = None
+        for i in range(0, w // 8, 255):
+            lanes = words[..., i : i + 255].sum(dim=-1).view(torch.uint8).reshape(m, h, 8).sum(dim=-1, dtype=acc)
+            total = lanes if total is None else total + lanes
+        return total
     parts = [x[:, i : i + 255].sum(dim=1, dtype=torch.uint8).to(torch.int32) for i in range(0, x.shape[1], 255)]
     total = torch.stack(parts).sum(dim=0) if parts else x.new_zeros(x.shape[0], x.shape[2], dtype=torch.int32)
     return total
@@ -110,8 +123,30 @@ def _band_grey(images: torch.Tensor, dim: int, step: int) -> torch.Tensor:
     columns (``dim=4``) of ``images``, concatenated along that dim: ``(B, N, H', W)`` or ``(B, N, H, W')`` uint8.
     Each band is converted from a view, so only the sampled pixels are read."""
     length = images.shape[dim]
-    return torch.cat([_grey(images.narrow(dim, i, min(_BAND, length - i)), "robust")
-                      for i in range(0, length, step * _BAND)], dim=dim - 1)
+    starts = range(0, length, step * _BAND)
+    if images.dtype != torch.uint8:
+        return torch.cat([_grey(images.narrow(dim, i, min(_BAND, length - i)), "robust") for i in starts],
+                         dim=dim - 1)
+    b, n, c, h, w = images.shape  # uint8 codes: each band's grey written in place
+    if len(starts) > 1 and starts[-1] + _BAND <= length and images.is_contiguous():
+        # every band full: one strided view (..., bands, _BAND) of all of them, converted in one sweep
+        nb = len(starts)
+        st = images.stride()
+        if dim == 3:
+            view = images.as_strided((b, n, c, nb, _BAND, w), (st[0], st[1], st[2], step * _BAND * w, w, 1))
+            out = torch.empty(b, n, nb, _BAND, w, dtype=torch.uint8, device=images.device)
+            return _grey_codes(view, "robust", out=out).reshape(b, n, nb * _BAND, w)
+        view = images.as_strided((b, n, c, h, nb, _BAND), (st[0], st[1], st[2], w, step * _BAND, 1))
+        return _grey_codes(view, "robust").reshape(b, n, h, nb * _BAND)
+    size = sum(min(_BAND, length - i) for i in starts)
+    out = torch.empty(b, n, size if dim == 3 else h, w if dim == 3 else size, dtype=torch.uint8,
+                      device=images.device)
+    at = 0
+    for i in starts:
+        k = min(_BAND, length - i)
+        _grey_codes(images.narrow(dim, i, k), "robust", out=out.narrow(dim - 1, at, k))
+        at += k
+    return out
 
 
 def _sampled_histograms(images: torch.Tensor, exclude: int, step: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -153,7 +188,7 @@ def row_column_histograms(
     :func:`~torchhdr.align.mtb_grey`), channel 1 the black ones (more than ``exclude_range`` below).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)``, float in [0, 1] or uint8 codes (``255 x``; no value pass).
         exclude_range: noise band around the median in [0, 1] units (rounded to 8-bit levels).
 
     Returns:
@@ -172,7 +207,7 @@ def row_column_histograms(
         >>> rows[0, 0, 0].tolist(), cols[0, 0, 0].tolist()
         ([0.0, 0.0, 0.0, 0.0, 8.0, 8.0, 8.0, 8.0], [4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0])
     """
-    check_stack(images)
+    check_frames(images)
     _check_exclude(exclude_range)
     b, n, _, h, w = images.shape
     rows, cols = _histograms(_grey(images, "robust").reshape(b * n, h, w), _exclude_levels(exclude_range))
@@ -242,7 +277,7 @@ def align_row_column(
     Frames over ``2^21`` pixels use histograms of a uniform band subsample (module docstring).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)``, float in [0, 1] or uint8 codes (``255 x``; no value pass).
         exclude_range: noise band around the median in [0, 1] units.
         max_shift: search radius in pixels (each frame's shift to the reference).
         pairs: ``"neighbour"`` or ``"reference"``.
@@ -264,7 +299,7 @@ def align_row_column(
         >>> align_row_column(s.images)[0].tolist()
         [[5, 2], [0, 0], [-3, -4]]
     """
-    check_stack(images)
+    check_frames(images)
     _check_args(exclude_range, max_shift, pairs, reference)
     b, n, _, h, w = images.shape
     dev = images.device

@@ -214,3 +214,12 @@ def test_bad_input_raises_typed_errors():
         AlignMTB(pairs="all")
     with pytest.raises(ConfigError, match="reference"):
         AlignMTB(reference=1.5)
+
+
+def test_smooth_scene_needs_more_than_four_top_level_candidates():
+    # a smooth scene whose true basin is not among the 4 best 24x32 top-level shifts (found: (6, 16), XOR
+    # agreement 0.989, against 1.0 at the truth); the default 8 candidates recover it
+    s = synthetic_stack(batch=2, height=384, width=512, frames=3, stops=1.0, shifts=[[3, -2], [0, 0], [-5, 4]],
+                        generator=torch.Generator().manual_seed(1))
+    assert not torch.equal(align_mtb(s.images, candidates=4), s.shifts)
+    assert torch.equal(align_mtb(s.images), s.shifts)

@@ -9,11 +9,15 @@ import torch.nn.functional as F
 from torchhdr.core.errors import ConfigError
 from torchhdr.flow import FlowGradientConstancy, flow_epe, flow_gradient_constancy
 from torchhdr.flow.candidates import (
+    _DIRECTIONS,
+    _box_mean_at,
+    _flow_edges,
     census_descriptor,
     fill_unmatched,
     match_cost,
     select_flow_candidates,
 )
+from torchhdr.flow.refine import flow_edges
 
 
 def texture(h: int, w: int, seed: int, lo: float, hi: float, cell: int = 3) -> torch.Tensor:
@@ -147,3 +151,104 @@ def test_selection_with_max_cost_zero_changes_nothing():
     out = select_flow_candidates(ramp.float(), src.float(), tgt.float(), threshold=1.0, max_cost=0.0)
     assert torch.equal(out, ramp.float())
     assert not torch.equal(select_flow_candidates(ramp.float(), src.float(), tgt.float(), threshold=1.0), ramp.float())
+
+
+def reference_selection(flow, source, target, *, radii, iterations, census_radius=2, softness=0.01, window=17,
+                        threshold=2.0, aggregate=3, max_cost=1.0, census_step=1):
+    """The definition, one candidate and one image at a time: grid_sample of the channel-first source descriptor,
+    cost scattered into an image and box-averaged by avg_pool2d over the tested pixels' boxes."""
+    outs = []
+    for i in range(flow.shape[0]):
+        f, src, tgt = flow[i : i + 1], source[i : i + 1], target[i : i + 1]
+        h, w = f.shape[-2:]
+        ct = census_descriptor(tgt, radius=census_radius, softness=softness, step=census_step)
+        cs = census_descriptor(src, radius=census_radius, softness=softness, step=census_step)
+        ys, xs = torch.meshgrid(torch.arange(h, device=f.device), torch.arange(w, device=f.device), indexing="ij")
+        offsets = [(0, 0)] + [(dy * r, dx * r) for r in radii for dy, dx in _DIRECTIONS]
+        a = aggregate // 2
+        for _ in range(iterations):
+            test = flow_edges(f, window, threshold)[0, 0]
+            cover = F.max_pool2d(test[None, None].to(f.dtype), aggregate, 1, a)[0, 0] > 0
+            best = bc = None
+            for dy, dx in offsets:
+                cand = f[0][:, (ys + dy).clamp(0, h - 1), (xs + dx).clamp(0, w - 1)]
+                px, py = xs + cand[0], ys + cand[1]
+                grid = torch.stack([px * 2 / (w - 1) - 1, py * 2 / (h - 1) - 1], dim=-1)[None]
+                samp = F.grid_sample(cs, grid, mode="bilinear", padding_mode="border", align_corners=True)[0]
+                cost = (samp - ct[0]).abs().mean(0)
+                cost = torch.where((px >= 0) & (px <= w - 1) & (py >= 0) & (py <= h - 1), cost, 1.0)
+                cost = torch.where(cover, cost, 0.0)[None, None]
+                cost = (F.avg_pool2d(cost, aggregate, 1, a, count_include_pad=False)
+                        / F.avg_pool2d(cover[None, None].to(f.dtype), aggregate, 1, a, count_include_pad=False))[0, 0]
+                if best is None:
+                    best, bc = cand, cost
+                else:
+                    better = cost < bc
+                    bc, best = torch.where(better, cost, bc), torch.where(better, cand, best)
+            f = torch.where((test & (bc <= max_cost))[None, None], best[None], f)
+        outs.append(f)
+    return torch.cat(outs)
+
+
+@pytest.mark.parametrize("aggregate, census_step", [(3, 1), (1, 1), (5, 2)])
+def test_selection_equals_the_per_candidate_definition(dtype, device, aggregate, census_step):
+    """The grouped, flattened implementation (candidates sampled together, box means of the scattered costs at the
+    tested pixels) gives the flow of the direct definition, for any grouping, batched as per image."""
+    a, b = layered_pair(), layered_pair(ub=-1.0, uf=-7.0, cell=8)
+    src = torch.cat([a[0], b[0]]).to(device, dtype)
+    tgt = torch.cat([a[1], b[1]]).to(device, dtype)
+    flow = torch.cat([a[2], b[2]]).clone()
+    cols = torch.arange(flow.shape[-1], dtype=torch.float64)
+    flow[0, 0] = torch.where(cols >= 60, -12.0 + 10.0 * ((cols - 60.0) / 24.0).clamp(0, 1), flow[0, 0])
+    flow[1, 0, :, 50:70] = -4.0  # a different tested area: the two images have different numbers of pixels
+    flow[:, 1] = 0.3 * torch.sin(cols / 7.0)  # sub-pixel vertical flow: bilinear sampling in both directions
+    flow = flow.to(device, dtype)
+    kw = {"radii": (1, 3, 8), "iterations": 2, "threshold": 1.0, "aggregate": aggregate, "census_step": census_step}
+    ref = reference_selection(flow, src, tgt, **kw)
+    for chunk in (1 << 23, 2000):
+        out = select_flow_candidates(flow, src, tgt, chunk_elements=chunk, **kw)
+        assert out.dtype == dtype and out.device == flow.device
+        assert torch.allclose(out, ref, atol=1e-6), float((out - ref).abs().max())
+    assert not torch.allclose(ref, flow)  # the case changes flows
+    one = select_flow_candidates(flow[1:], src[1:], tgt[1:], **kw)
+    assert torch.equal(one, select_flow_candidates(flow, src, tgt, **kw)[1:])
+
+
+def test_box_mean_at_equals_avg_pool_of_the_scattered_values(dtype, device):
+    g = torch.Generator().manual_seed(5)
+    b, h, w = 2, 9, 13
+    stored = torch.rand(b, h, w, generator=g) < 0.6
+    pixels = stored.reshape(-1).nonzero()[:, 0]
+    values = torch.rand(3, pixels.numel(), generator=g, dtype=torch.float64).to(device, dtype)
+    pixels = torch.cat([pixels, torch.tensor([b * h * w])]).to(device)  # one discarded (padding) slot
+    values = torch.cat([values, torch.full_like(values[:, :1], 7.0)], dim=1)
+    at = torch.arange(b * h * w, device=device)
+    for size in (1, 3, 5):
+        image = torch.zeros(3, b * h * w, dtype=dtype, device=device)
+        image[:, pixels[:-1]] = values[:, :-1]
+        pooled = F.avg_pool2d(image.reshape(3 * b, 1, h, w), size, 1, size // 2, count_include_pad=False)
+        got = _box_mean_at(values, pixels, at, (b, h, w), size)
+        assert torch.allclose(got, pooled.reshape(3, -1), atol=1e-6 if dtype == torch.float32 else 1e-12)
+
+
+def test_sparse_census_is_the_even_offsets_of_the_full_one(dtype, device):
+    x = (texture(16, 20, 4, 0.1, 0.9)[:, :1] * 255).round().to(device, dtype) / 255  # grey: no near-ties
+    full = census_descriptor(x, radius=2)
+    sparse = census_descriptor(x, radius=2, step=2)
+    offsets = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0)]
+    even = [i for i, (dy, dx) in enumerate(offsets) if dy % 2 == 0 and dx % 2 == 0]
+    assert sparse.shape == (1, 8, 16, 20)
+    assert torch.equal(sparse, full[:, even])
+    hard = census_descriptor(x, radius=2, step=2, softness=1e-5)
+    assert float((hard - census_descriptor(x.pow(2.2) * 0.5, radius=2, step=2, softness=1e-5)).abs().mean()) < 0.01
+
+
+def test_fast_flow_edges_equal_the_pooled_ones(dtype, device):
+    g = torch.Generator().manual_seed(2)
+    flow = (torch.randn(2, 2, 11, 23, generator=g, dtype=torch.float64) * 3).to(device, dtype)
+    flow[0, :, 4:, 9:] += 6.0  # a motion boundary
+    for size in (1, 3, 5, 17, 31):
+        for threshold in (0.5, 2.0, 8.0):
+            fast = _flow_edges(flow, size, threshold)
+            assert torch.equal(fast, flow_edges(flow, size, threshold)), (size, threshold)
+    assert 0 < float(_flow_edges(flow, 5, 8.0).float().mean()) < 1

@@ -19,7 +19,9 @@ colour (the covered surface continues the occluded pixel's colour; the occluder 
 
 Everything is vectorised: the selected pixels (whose window holds flows differing by more than a threshold) are
 gathered once per iteration, and each candidate is a gather of the flow, a bilinear gather of the source descriptor
-and a reduction over the descriptor channels.
+(``grid_sample``; a few candidates per call, bounded by ``chunk_elements``), a reduction over the descriptor
+channels and a separable box sum of the costs at the tested pixels. The sparse census (``census_step=2``: the 8
+pixels at distance 2) costs a third of the full 5 x 5 one and is what ``flow.gradient_constancy`` uses.
 """
 
 from __future__ import annotations
@@ -28,37 +30,42 @@ import torch
 import torch.nn.functional as F
 
 from ..align.warp import warp_flow
-from .refine import flow_edges
 
 __all__ = ["census_descriptor", "fill_unmatched", "match_cost", "select_flow_candidates"]
 
 _DIRECTIONS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
-def census_descriptor(image: torch.Tensor, *, radius: int = 2, softness: float = 0.01) -> torch.Tensor:
-    """Soft census transform of the channel mean: ``(B, C, H, W) -> (B, (2 radius + 1)^2 - 1, H, W)`` in (0, 1).
+def census_descriptor(image: torch.Tensor, *, radius: int = 2, softness: float = 0.01, step: int = 1) -> torch.Tensor:
+    """Soft census transform of the channel mean: ``(B, C, H, W) -> (B, K, H, W)`` in (0, 1).
 
-    Channel ``k`` is ``sigmoid((I(p + o_k) - I(p)) / softness)`` for the window offsets ``o_k`` (the centre
-    excluded; replicated borders). A monotone increasing change of ``I`` leaves the hard census (``softness -> 0``)
-    unchanged.
+    Channel ``k`` is ``sigmoid((I(p + o_k) - I(p)) / softness)`` for the window offsets ``o_k``: the offsets of
+    the ``(2 radius + 1)^2`` window whose coordinates are multiples of ``step`` (``step = 1``: all of them,
+    ``K = (2 radius + 1)^2 - 1``; ``step = radius``: the sparse census of the 8 pixels at distance ``radius``),
+    the centre excluded; replicated borders. A monotone increasing change of ``I`` leaves the hard census
+    (``softness -> 0``) unchanged.
 
     References:
-        R. Zabih and J. Woodfill, "Non-parametric local transforms for computing visual correspondence", ECCV 1994.
+        R. Zabih and J. Woodfill, "Non-parametric local transforms for computing visual correspondence", ECCV 1994;
+        sparse census patterns: W. S. Fife and J. K. Archibald, "Improved census transforms for resource-optimized
+        stereo vision", IEEE TCSVT 23, 2013.
 
     Example:
         >>> x = torch.arange(9.0).reshape(1, 1, 3, 3) / 8
         >>> d = census_descriptor(x, radius=1)
         >>> d.shape, bool(torch.allclose(d, census_descriptor(x.sqrt(), radius=1) , atol=0.3))
         (torch.Size([1, 8, 3, 3]), True)
+        >>> census_descriptor(x, radius=2, step=2).shape
+        torch.Size([1, 8, 3, 3])
     """
     g = image.mean(1, keepdim=True)
-    r = int(radius)
+    r, s = int(radius), int(step)
     h, w = g.shape[-2:]
     p = F.pad(g, (r, r, r, r), mode="replicate")
     bits = []
     for dy in range(-r, r + 1):
         for dx in range(-r, r + 1):
-            if dy == 0 and dx == 0:
+            if (dy == 0 and dx == 0) or dy % s or dx % s:
                 continue
             bits.append(torch.sigmoid((p[..., r + dy : r + dy + h, r + dx : r + dx + w] - g) / softness))
     return torch.cat(bits, dim=1)
@@ -72,10 +79,87 @@ def _padded_layout(sel: torch.Tensor, b: int) -> tuple[torch.Tensor, int]:
     return col, int(counts.max())
 
 
+def _window_max(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
+    """Maximum over the ``size`` (odd) positions centred on each one along ``dim`` (-inf outside): ``max_pool1d``
+    by doubling (maxima over 2, 4, 8, ... positions, then two overlapping ones), a few elementwise maxima."""
+    r = size // 2
+    n = x.shape[dim]
+    pad = [0, 0] * (x.dim() - 1 - dim % x.dim()) + [r, r]
+    m = F.pad(x, pad, value=float("-inf"))  # position i of m: x[i - r]
+    span = 1
+    while 2 * span <= size:
+        m = torch.maximum(m.narrow(dim, 0, m.shape[dim] - span), m.narrow(dim, span, m.shape[dim] - span))
+        span *= 2
+    return torch.maximum(m.narrow(dim, 0, n), m.narrow(dim, size - span, n))
+
+
+def _flow_edges(flow: torch.Tensor, size: int, threshold: float) -> torch.Tensor:
+    """:func:`torchhdr.flow.refine.flow_edges` (the same result: maxima are exact): ``(B, 2, H, W) -> (B, 1, H, W)``
+    bool, pixels whose ``size x size`` window holds flows differing by more than ``threshold`` in either
+    component; separable window maxima of the flow and of its negation together."""
+    both = torch.cat([flow, -flow], dim=1)
+    m = _window_max(_window_max(both, size, -1), size, -2)
+    c = flow.shape[1]
+    return ((m[:, :c] + m[:, c:]) > threshold).any(dim=1, keepdim=True)
+
+
+def _box_sum(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Sum of ``x (..., H, W)`` over the ``size x size`` box around each pixel (zeros outside), separably."""
+    a = size // 2
+    if a == 0:
+        return x
+    h, w = x.shape[-2:]
+    p = F.pad(x, (a, a, a, a))
+    rows = p[..., 0:w]
+    for i in range(1, size):
+        rows = rows + p[..., i : i + w]
+    out = rows[..., 0:h, :]
+    for i in range(1, size):
+        out = out + rows[..., i : i + h, :]
+    return out
+
+
+def _box_sums_at(values: torch.Tensor, pixels: torch.Tensor, at: torch.Tensor, shape: tuple[int, int, int], a: int,
+                 buf: torch.Tensor) -> torch.Tensor:
+    """``(G, S) -> (G, T)``: values stored at the flat indices ``pixels`` of the zero-padded (by ``a``) image
+    ``buf (G, B (H + 2a) (W + 2a) + 1)`` (zero wherever no value is ever stored; the last element is discarded),
+    summed over the ``(2a + 1)^2`` box around the flat unpadded pixels ``at``."""
+    b, h, w = shape
+    buf.index_copy_(1, pixels, values)
+    p = buf[:, :-1].reshape(-1, b, h + 2 * a, w + 2 * a)
+    rows = p[..., 0:w]
+    for i in range(1, 2 * a + 1):
+        rows = rows + p[..., i : i + w]
+    sums = rows[..., 0:h, :]
+    for i in range(1, 2 * a + 1):
+        sums = sums + rows[..., i : i + h, :]
+    return sums.reshape(-1, b * h * w).index_select(1, at)
+
+
+def _box_mean_at(values: torch.Tensor, pixels: torch.Tensor, at: torch.Tensor, shape: tuple[int, int, int],
+                 size: int) -> torch.Tensor:
+    """Box means of sparse values at some pixels: ``values (G, S)`` stored at the flat pixel indices ``pixels (S,)``
+    of a ``shape = (B, H, W)`` image (index ``B H W`` = discarded, e.g. padding slots), zero elsewhere; returns
+    ``(G, T)``: the sum over the ``size x size`` box around each flat pixel of ``at (T,)``, divided by the number of
+    box pixels inside the image. Equals ``avg_pool2d(..., count_include_pad=False)`` of the scattered image at
+    those pixels (to float rounding); where every in-image box pixel holds a value, it is their mean. (The
+    selection uses the sums: all candidates of a pixel share its count.)"""
+    b, h, w = shape
+    a = size // 2
+    hp, wp = h + 2 * a, w + 2 * a
+    yx = pixels % (h * w)
+    padded = torch.where(pixels < b * h * w, (pixels // (h * w)) * (hp * wp) + (yx // w + a) * wp + yx % w + a,
+                         b * hp * wp)
+    buf = values.new_zeros(values.shape[0], b * hp * wp + 1)
+    count = _box_sum(torch.ones(1, h, w, dtype=values.dtype, device=values.device), size).reshape(h * w)
+    return _box_sums_at(values, padded, at, shape, a, buf) / count.index_select(0, at % (h * w))
+
+
 def select_flow_candidates(flow: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *,
                            radii: tuple[int, ...] = (2, 4, 8, 16, 32), iterations: int = 2,
                            census_radius: int = 2, softness: float = 0.01, window: int = 17,
-                           threshold: float = 2.0, aggregate: int = 3, max_cost: float = 1.0) -> torch.Tensor:
+                           threshold: float = 2.0, aggregate: int = 3, max_cost: float = 1.0,
+                           census_step: int = 1, chunk_elements: int = 1 << 21) -> torch.Tensor:
     """Replace the flow of pixels near flow discontinuities by the best-matching flow of their surroundings.
 
     ``(B, 2, H, W), (B, C, H, W), (B, C, H, W) -> (B, 2, H, W)``. In each iteration every pixel whose
@@ -91,12 +175,16 @@ def select_flow_candidates(flow: torch.Tensor, source: torch.Tensor, target: tor
         iterations: propagation rounds (each sees the result of the previous one).
         census_radius: census window radius.
         softness: sigmoid width of the soft census (intensity units).
+        census_step: spacing of the census offsets (:func:`census_descriptor` ``step``; 2 with radius 2: the
+            8-pixel sparse census, a third of the work of the full one).
         window: odd size of the neighbourhood that decides which pixels are tested.
         threshold: flow difference (pixels) in that neighbourhood above which a pixel is tested.
         aggregate: odd size of the box over which the cost of a candidate field (the flow shifted by the
             candidate offset) is averaged (1 = per pixel).
         max_cost: a pixel changes only when its best cost is at most this (a confident match; in occlusions no
             candidate matches and the pixel keeps its flow); 1 = always.
+        chunk_elements: memory bound: candidates are sampled together in groups of about this many descriptor
+            values (the result does not depend on it).
 
     Returns:
         the new flow ``(B, 2, H, W)``.
@@ -115,60 +203,82 @@ def select_flow_candidates(flow: torch.Tensor, source: torch.Tensor, target: tor
         True
     """
     b, _, h, w = flow.shape
-    ct = census_descriptor(target, radius=census_radius, softness=softness)
-    cs = census_descriptor(source, radius=census_radius, softness=softness)
+    dev, dt = flow.device, flow.dtype
+    hw = h * w
+    n = b * hw
+    ct = census_descriptor(target, radius=census_radius, softness=softness, step=census_step)
+    cs = census_descriptor(source, radius=census_radius, softness=softness, step=census_step)
     k = ct.shape[1]
+    ct_bk = ct.reshape(b, k, hw)
     offsets = [(0, 0)] + [(dy * r, dx * r) for r in radii for dy, dx in _DIRECTIONS]
+    ody = torch.tensor([o[0] for o in offsets], device=dev)
+    odx = torch.tensor([o[1] for o in offsets], device=dev)
+    shifts_y, shifts_x = sorted({o[0] for o in offsets}), sorted({o[1] for o in offsets})
+    iy_list, ix_list = [shifts_y.index(o[0]) for o in offsets], [shifts_x.index(o[1]) for o in offsets]
+    iy, ix = torch.tensor(iy_list, device=dev), torch.tensor(ix_list, device=dev)
     a = aggregate // 2
-    n = b * h * w
-    scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=flow.dtype, device=flow.device)
-    ct_bk = ct.reshape(b, k, h * w)
-    base = (torch.arange(b, device=flow.device) * (h * w)).reshape(b, 1)
-    out = flow.clone()
+    hp, wp = h + 2 * a, w + 2 * a  # the zero-padded image of the box sums
+    scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=dt, device=dev)
+    low, high = torch.zeros(2, dtype=dt, device=dev), torch.tensor([w - 1, h - 1], dtype=dt, device=dev)
+    count = _box_sum(torch.ones(1, h, w, dtype=dt, device=dev), aggregate).reshape(hw)  # in-image box pixels
+    uv = flow.permute(0, 2, 3, 1).contiguous().reshape(n, 2)  # rows (u, v) of the flat pixels (a copy)
     for _ in range(iterations):
-        test = flow_edges(out, window, threshold)
-        cover = F.max_pool2d(test.to(flow.dtype), aggregate, stride=1, padding=a) > 0 if aggregate > 1 else test
+        test = _flow_edges(uv.reshape(b, h, w, 2).permute(0, 3, 1, 2), window, threshold)
+        cover = _box_sum(test.to(dt), aggregate) > 0  # the tested pixels and their aggregate boxes
         sel = cover.reshape(b, h, w).nonzero()  # (M, 3), sorted by batch
         if sel.shape[0] == 0:
             break
-        # the selected pixels in a dense (B, m) layout; padding slots are flagged by ``real``
+        # the cover pixels (the tested ones and their aggregate boxes) in a dense (B, m) layout of "slots"
         col, m = _padded_layout(sel, b)
-        yy0 = torch.zeros(b, m, dtype=torch.long, device=flow.device)
-        xx0 = torch.zeros_like(yy0)
-        real = torch.zeros(b, m, dtype=torch.bool, device=flow.device)
-        yy0[sel[:, 0], col], xx0[sel[:, 0], col], real[sel[:, 0], col] = sel[:, 1], sel[:, 2], True
-        lin = base + yy0 * w + xx0  # (B, m); padding slots point at pixel 0 of their image (ignored)
-        scatter_at = torch.where(real, lin, torch.full_like(lin, n))  # padding slots write to a dummy element
-        desc_t = torch.gather(ct_bk, 2, (yy0 * w + xx0)[:, None].expand(b, k, m))  # (B, K, m)
-        flat = out.permute(1, 0, 2, 3).reshape(2, n)
-        xf, yf = xx0.to(flow.dtype), yy0.to(flow.dtype)
-        if aggregate > 1:
-            count = F.avg_pool2d(cover.to(flow.dtype), aggregate, stride=1, padding=a).reshape(n)[lin]
-            buf = torch.zeros(n + 1, dtype=flow.dtype, device=flow.device)
-        best = bc = None
-        for dy, dx in offsets:
-            cand = flat[:, base + (yy0 + dy).clamp(0, h - 1) * w + (xx0 + dx).clamp(0, w - 1)]  # (2, B, m)
-            px, py = xf + cand[0], yf + cand[1]
-            grid = torch.stack([px * scale[0] - 1.0, py * scale[1] - 1.0], dim=-1)[:, None]  # (B, 1, m, 2)
-            samp = F.grid_sample(cs, grid, mode="bilinear", padding_mode="border", align_corners=True)[:, :, 0]
-            cost = (samp - desc_t).abs().mean(1)  # (B, m)
-            inside = (px >= 0) & (px <= w - 1) & (py >= 0) & (py <= h - 1)
-            cost = torch.where(inside, cost, torch.ones_like(cost))
-            if aggregate > 1:  # mean cost of the candidate field over the aggregate x aggregate window
-                buf[scatter_at] = cost
-                pooled = F.avg_pool2d(buf[:n].reshape(b, 1, h, w), aggregate, stride=1, padding=a).reshape(n)
-                cost = pooled[lin] / count.clamp(min=1e-12)
-            if best is None:
-                best, bc = cand, cost
+        yy = torch.zeros(b, m, dtype=torch.long, device=dev)
+        xx = torch.zeros_like(yy)
+        yy[sel[:, 0], col], xx[sel[:, 0], col] = sel[:, 1], sel[:, 2]  # padding slots: pixel 0 (ignored)
+        real = torch.zeros(b, m, dtype=torch.bool, device=dev)
+        real[sel[:, 0], col] = True
+        bidx = torch.arange(b, device=dev).reshape(b, 1)
+        # where each slot's cost goes in the padded box-sum image (padding slots: a discarded last element)
+        pix = torch.where(real, bidx * (hp * wp) + (yy + a) * wp + xx + a, b * hp * wp).reshape(b * m)
+        at = test.reshape(n).nonzero()[:, 0]  # the tested pixels (all are cover pixels), flat
+        desc_t = torch.gather(ct_bk, 2, (yy * w + xx)[:, None].expand(b, k, m)).unsqueeze(2)  # (B, K, 1, m)
+        xy = torch.stack([xx, yy], dim=-1).to(dt).unsqueeze(1)  # (B, 1, m, 2)
+        # flat row start and column of every distinct candidate shift (replicated borders), (B, shifts, m)
+        rows = torch.stack([bidx * hw + (yy + d).clamp(0, h - 1) * w for d in shifts_y], dim=1)
+        cols = torch.stack([(xx + d).clamp(0, w - 1) for d in shifts_x], dim=1)
+        group = max(1, int(chunk_elements) // max(b * m * k, 1))
+        buf = torch.zeros(min(group, len(offsets)), b * hp * wp + 1, dtype=dt, device=dev)
+        best_sum = best_idx = None
+        o0 = 0
+        while o0 < len(offsets):
+            o1 = 1 if o0 == 0 else min(len(offsets), o0 + group)
+            c = o1 - o0
+            if c == 1:
+                src = rows[:, iy_list[o0] : iy_list[o0] + 1] + cols[:, ix_list[o0] : ix_list[o0] + 1]  # (B, 1, m)
             else:
-                better = cost < bc
-                bc = torch.where(better, cost, bc)
-                best = torch.where(better, cand, best)
-        keep = real & test.reshape(n)[lin] & (bc <= max_cost)  # only tested pixels with a good match change
-        flat = flat.clone()
-        flat[:, lin[keep]] = best[:, keep]
-        out = flat.reshape(2, b, h, w).permute(1, 0, 2, 3).contiguous()
-    return out
+                src = rows.index_select(1, iy[o0:o1]) + cols.index_select(1, ix[o0:o1])  # (B, c, m)
+            # (B, c, m, 2): where each candidate maps the slot's pixel in the source
+            pxy = uv.index_select(0, src.reshape(-1)).reshape(b, c, m, 2) + xy
+            samp = F.grid_sample(cs, pxy * scale - 1.0, mode="bilinear", padding_mode="border", align_corners=True)
+            cost = (samp - desc_t).abs_().mean(1)  # (B, c, m)
+            cost.masked_fill_((torch.clamp(pxy, low, high) != pxy).any(-1), 1.0)  # outside the source: 1
+            # summed cost of the candidate field over the aggregate box of each tested pixel (one count for all
+            # candidates of a pixel: the sums rank them as the means do)
+            sums = _box_sums_at(cost.transpose(0, 1).reshape(c, b * m), pix, at, (b, h, w), a, buf[:c])
+            for j in range(c):  # strictly better only: ties keep the earlier candidate (the current flow)
+                if best_sum is None:
+                    best_sum, best_idx = sums[0], torch.zeros_like(at)
+                    continue
+                better = sums[j] < best_sum
+                best_sum = torch.where(better, sums[j], best_sum)
+                best_idx = torch.where(better, o0 + j, best_idx)
+            o0 = o1
+        keep = best_sum / count[at % hw] <= max_cost  # only tested pixels with a good match change
+        tb, trem = at // hw, at % hw
+        ty, tx = trem // w, trem % w
+        src = tb * hw + (ty + ody[best_idx]).clamp(0, h - 1) * w + (tx + odx[best_idx]).clamp(0, w - 1)
+        new = uv[src]
+        uv = uv.clone()
+        uv[at[keep]] = new[keep]
+    return uv.reshape(b, h, w, 2).permute(0, 3, 1, 2).contiguous()
 
 
 def _nearest_index(ok: torch.Tensor, dim: int, reverse: bool) -> torch.Tensor:
@@ -185,12 +295,13 @@ def _nearest_index(ok: torch.Tensor, dim: int, reverse: bool) -> torch.Tensor:
 
 
 def match_cost(flow: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *, census_radius: int = 2,
-               softness: float = 0.01, aggregate: int = 5) -> torch.Tensor:
+               softness: float = 0.01, aggregate: int = 5, census_step: int = 1) -> torch.Tensor:
     """Census matching cost of a flow, ``(B, 2, H, W), (B, C, H, W), (B, C, H, W) -> (B, 1, H, W)`` in [0, 1]:
     ``mean_k |D_s(p + w)_k - D_t(p)_k|`` (:func:`census_descriptor`), 1 where ``p + w`` leaves the source,
-    box-averaged over ``aggregate x aggregate`` pixels (1 = none)."""
-    ct = census_descriptor(target, radius=census_radius, softness=softness)
-    ws, inside = warp_flow(census_descriptor(source, radius=census_radius, softness=softness), flow)
+    box-averaged over ``aggregate x aggregate`` pixels (1 = none); ``census_step``: :func:`census_descriptor`."""
+    ct = census_descriptor(target, radius=census_radius, softness=softness, step=census_step)
+    ws, inside = warp_flow(census_descriptor(source, radius=census_radius, softness=softness, step=census_step),
+                           flow)
     cost = torch.where(inside, (ws - ct).abs().mean(1, keepdim=True), torch.ones_like(ct[:, :1]))
     if aggregate > 1:
         cost = F.avg_pool2d(cost, aggregate, stride=1, padding=aggregate // 2, count_include_pad=False)
@@ -199,7 +310,7 @@ def match_cost(flow: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *
 
 def fill_unmatched(flow: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *, threshold: float = 0.15,
                    census_radius: int = 2, softness: float = 0.01, aggregate: int = 5, color_box: int = 5,
-                   distance_weight: float = 0.002) -> torch.Tensor:
+                   distance_weight: float = 0.002, census_step: int = 1) -> torch.Tensor:
     """Re-fill the flow of pixels without a match (occlusions, gross errors) from their matched surroundings.
 
     ``(B, 2, H, W), (B, C, H, W), (B, C, H, W) -> (B, 2, H, W)``. Pixels whose :func:`match_cost` exceeds
@@ -207,7 +318,8 @@ def fill_unmatched(flow: torch.Tensor, source: torch.Tensor, target: torch.Tenso
     matched pixels to its left, right, top and bottom: the one whose colour (target, ``color_box`` box mean) is
     closest to the pixel's own colour, plus ``distance_weight`` per pixel of distance. An occluded pixel belongs to
     the surface being covered, which continues it in colour, not to the occluder across the image edge; pixels
-    with no matched pixel in any of the four directions keep their flow.
+    with no matched pixel in any of the four directions keep their flow. ``census_radius``, ``softness``,
+    ``aggregate`` and ``census_step`` are those of :func:`match_cost`.
 
     References:
         the left-right-check fill of stereo matching (e.g. D. Scharstein and R. Szeliski, IJCV 47, 2002), here
@@ -224,7 +336,7 @@ def fill_unmatched(flow: torch.Tensor, source: torch.Tensor, target: torch.Tenso
     """
     b, _, h, w = flow.shape
     ok = match_cost(flow, source, target, census_radius=census_radius, softness=softness,
-                    aggregate=aggregate) <= threshold
+                    aggregate=aggregate, census_step=census_step) <= threshold
     if bool(ok.all()):
         return flow.clone()
     g = target.to(flow.dtype)

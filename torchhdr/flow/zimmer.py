@@ -407,15 +407,24 @@ def _nl_median(src: torch.Tensor, tgt: torch.Tensor, flow: torch.Tensor, cfg: di
                                 sigma_color=cfg["nl_sigma_color"], visibility=vis, select=select)
 
 
+# the census of the selection and the fill: the 8-pixel sparse census at distance 2 (a third of the descriptor work
+# of the full 5 x 5 census; on the Middlebury motorcycle pair EPE 1.417 px against 1.450 px with the full one)
+_SELECT_CENSUS = {"census_radius": 2, "census_step": 2}
+# pixels tested by the selection: flow range above 2.5 px in their 17 x 17 window (2.0: ~15 % more tested pixels
+# for the same motorcycle EPE, 1.417 px against 1.416 px)
+_SELECT_THRESHOLD = 2.5
+
+
 def _select_and_fill(src_sharp: torch.Tensor, tgt_sharp: torch.Tensor, level: torch.Tensor, c: int,
                      flow: torch.Tensor, cfg: dict, runner) -> torch.Tensor:
     """Candidate selection (and, at the finest level, the fill of unmatched pixels), then ``select_refine`` more
     warps of the level. ``level``: the pyramid level (source, target, reliabilities concatenated)."""
     fine = level.shape[-2:] == tgt_sharp.shape[-2:]
     src, tgt = (src_sharp, tgt_sharp) if fine else (level[:, :c], level[:, c : 2 * c])
-    flow = select_flow_candidates(flow, src, tgt, radii=cfg["select_radii"], iterations=cfg["select_iterations"])
+    flow = select_flow_candidates(flow, src, tgt, radii=cfg["select_radii"], iterations=cfg["select_iterations"],
+                                  threshold=_SELECT_THRESHOLD, **_SELECT_CENSUS)
     if fine and cfg["fill_threshold"] > 0:
-        flow = fill_unmatched(flow, src, tgt, threshold=cfg["fill_threshold"])
+        flow = fill_unmatched(flow, src, tgt, threshold=cfg["fill_threshold"], **_SELECT_CENSUS)
     if cfg["select_refine"] > 0:
         flow = _solve_level(level[:, :c], level[:, c : 2 * c], level[:, 2 * c : 3 * c], level[:, 3 * c :], flow,
                             dict(cfg, warps=cfg["select_refine"]), runner)

@@ -11,7 +11,6 @@ from torchhdr.flow import FlowGradientConstancy, flow_epe, flow_gradient_constan
 from torchhdr.flow.candidates import (
     _DIRECTIONS,
     _box_mean_at,
-    _flow_edges,
     census_descriptor,
     fill_unmatched,
     match_cost,
@@ -106,19 +105,21 @@ def test_fill_gives_occluded_pixels_the_covered_surface(dtype, device):
 
 
 def test_solver_with_selection_and_fill_beats_the_plain_solver(dtype, device):
-    """A displacement (10 px) too large for the coarse levels of this small image: the plain solver spreads the
-    background motion over the foreground; selection (from the finer levels, where the foreground is resolved)
-    and the fill recover most of it."""
-    src, tgt, truth, occ = layered_pair(uf=-10.0, cell=8)
+    """A 6 px foreground motion: the plain solver, also with the extra warp of the accurate mode's re-solve, carries
+    the foreground's flow into the background strip it occludes; the selection and the fill give the strip the
+    flow of the background it belongs to."""
+    src, tgt, truth, occ = layered_pair(uf=-6.0, cell=8)
     src, tgt = src.to(device, dtype), tgt.to(device, dtype)
     m = torch.zeros_like(occ)
     m[..., 3:-3, 3:-3] = True
-    plain = flow_gradient_constancy(src, tgt).double().cpu()
-    better = flow_gradient_constancy(src, tgt, select_iterations=3, fill_threshold=0.1).double().cpu()
+    better = flow_gradient_constancy(src, tgt, select_iterations=2, fill_threshold=0.1).double().cpu()
     assert better.dtype == torch.float64 and better.shape == truth.shape
-    e_plain, e_better = float(flow_epe(plain, truth, m)), float(flow_epe(better, truth, m))
-    assert e_plain > 2.0  # the case is hard for the plain solver
-    assert e_better < 0.4 * e_plain, (e_better, e_plain)
+    for warps in (3, 4):
+        plain = flow_gradient_constancy(src, tgt, warps=warps).double().cpu()
+        o_plain, o_better = float(flow_epe(plain, truth, m & occ)), float(flow_epe(better, truth, m & occ))
+        assert o_plain > 2.5  # the case is hard for the plain solver
+        assert o_better < 0.65 * o_plain, (warps, o_better, o_plain)
+        assert float(flow_epe(better, truth, m)) < float(flow_epe(plain, truth, m))
 
 
 def test_batched_equals_per_pair():
@@ -130,6 +131,30 @@ def test_batched_equals_per_pair():
     both = flow_gradient_constancy(src, tgt, **kw)
     one = flow_gradient_constancy(src[1:], tgt[1:], **kw)
     assert torch.allclose(both[1:], one, atol=1e-4)
+
+
+@pytest.mark.parametrize("refine", [1, 0])
+def test_schedule_of_the_accurate_mode(monkeypatch, refine):
+    """Selection at the ``select_levels`` finest levels; the solves before a selection skip the non-local median
+    where a later one follows, and only the finest level is re-solved (its median then runs)."""
+    from torchhdr.flow import zimmer
+
+    calls = []
+    solve = zimmer._solve_level
+
+    def spy(src, tgt, rel_s, rel_t, flow, cfg, runner):
+        calls.append((tuple(tgt.shape[-2:]), cfg["warps"], cfg["nl_median"]))
+        return solve(src, tgt, rel_s, rel_t, flow, cfg, runner)
+
+    monkeypatch.setattr(zimmer, "_solve_level", spy)
+    src, tgt, _, _ = layered_pair()
+    sizes = zimmer.flow_pyramid_sizes(40, 96)
+    flow_gradient_constancy(src.float(), tgt.float(), select_iterations=1, select_levels=2, select_refine=refine,
+                            fill_threshold=0.1)
+    expected = [(size, 3, 5) for size in reversed(sizes[2:])] + [(sizes[1], 3, 0), (sizes[0], 3, 0 if refine else 5)]
+    if refine:
+        expected.append((sizes[0], 1, 5))
+    assert calls == expected
 
 
 def test_new_arguments_are_checked_and_stored():
@@ -243,12 +268,15 @@ def test_sparse_census_is_the_even_offsets_of_the_full_one(dtype, device):
     assert float((hard - census_descriptor(x.pow(2.2) * 0.5, radius=2, step=2, softness=1e-5)).abs().mean()) < 0.01
 
 
-def test_fast_flow_edges_equal_the_pooled_ones(dtype, device):
+def test_flow_edges_equal_the_pooled_definition(dtype, device):
+    """The doubling window maxima give exactly the square max-pool range test (clipped windows at the borders)."""
     g = torch.Generator().manual_seed(2)
     flow = (torch.randn(2, 2, 11, 23, generator=g, dtype=torch.float64) * 3).to(device, dtype)
     flow[0, :, 4:, 9:] += 6.0  # a motion boundary
-    for size in (1, 3, 5, 17, 31):
+    for size in (1, 3, 5, 9, 17, 31):
+        hi = F.max_pool2d(flow, size, stride=1, padding=size // 2)
+        lo = -F.max_pool2d(-flow, size, stride=1, padding=size // 2)
         for threshold in (0.5, 2.0, 8.0):
-            fast = _flow_edges(flow, size, threshold)
-            assert torch.equal(fast, flow_edges(flow, size, threshold)), (size, threshold)
-    assert 0 < float(_flow_edges(flow, 5, 8.0).float().mean()) < 1
+            expected = ((hi - lo) > threshold).any(1, keepdim=True)
+            assert torch.equal(flow_edges(flow, size, threshold), expected), (size, threshold)
+    assert 0 < float(flow_edges(flow, 5, 8.0).float().mean()) < 1

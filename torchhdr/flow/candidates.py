@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from ..align.warp import warp_flow
+from .refine import flow_edges
 
 __all__ = ["census_descriptor", "fill_unmatched", "match_cost", "select_flow_candidates"]
 
@@ -77,30 +78,6 @@ def _padded_layout(sel: torch.Tensor, b: int) -> tuple[torch.Tensor, int]:
     starts = torch.cumsum(counts, 0) - counts
     col = torch.arange(sel.shape[0], device=sel.device) - starts[sel[:, 0]]
     return col, int(counts.max())
-
-
-def _window_max(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
-    """Maximum over the ``size`` (odd) positions centred on each one along ``dim`` (-inf outside): ``max_pool1d``
-    by doubling (maxima over 2, 4, 8, ... positions, then two overlapping ones), a few elementwise maxima."""
-    r = size // 2
-    n = x.shape[dim]
-    pad = [0, 0] * (x.dim() - 1 - dim % x.dim()) + [r, r]
-    m = F.pad(x, pad, value=float("-inf"))  # position i of m: x[i - r]
-    span = 1
-    while 2 * span <= size:
-        m = torch.maximum(m.narrow(dim, 0, m.shape[dim] - span), m.narrow(dim, span, m.shape[dim] - span))
-        span *= 2
-    return torch.maximum(m.narrow(dim, 0, n), m.narrow(dim, size - span, n))
-
-
-def _flow_edges(flow: torch.Tensor, size: int, threshold: float) -> torch.Tensor:
-    """:func:`torchhdr.flow.refine.flow_edges` (the same result: maxima are exact): ``(B, 2, H, W) -> (B, 1, H, W)``
-    bool, pixels whose ``size x size`` window holds flows differing by more than ``threshold`` in either
-    component; separable window maxima of the flow and of its negation together."""
-    both = torch.cat([flow, -flow], dim=1)
-    m = _window_max(_window_max(both, size, -1), size, -2)
-    c = flow.shape[1]
-    return ((m[:, :c] + m[:, c:]) > threshold).any(dim=1, keepdim=True)
 
 
 def _box_sum(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -213,64 +190,18 @@ def select_flow_candidates(flow: torch.Tensor, source: torch.Tensor, target: tor
     offsets = [(0, 0)] + [(dy * r, dx * r) for r in radii for dy, dx in _DIRECTIONS]
     ody = torch.tensor([o[0] for o in offsets], device=dev)
     odx = torch.tensor([o[1] for o in offsets], device=dev)
-    shifts_y, shifts_x = sorted({o[0] for o in offsets}), sorted({o[1] for o in offsets})
-    iy_list, ix_list = [shifts_y.index(o[0]) for o in offsets], [shifts_x.index(o[1]) for o in offsets]
-    iy, ix = torch.tensor(iy_list, device=dev), torch.tensor(ix_list, device=dev)
-    a = aggregate // 2
-    hp, wp = h + 2 * a, w + 2 * a  # the zero-padded image of the box sums
     scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=dt, device=dev)
-    low, high = torch.zeros(2, dtype=dt, device=dev), torch.tensor([w - 1, h - 1], dtype=dt, device=dev)
     count = _box_sum(torch.ones(1, h, w, dtype=dt, device=dev), aggregate).reshape(hw)  # in-image box pixels
     uv = flow.permute(0, 2, 3, 1).contiguous().reshape(n, 2)  # rows (u, v) of the flat pixels (a copy)
     for _ in range(iterations):
-        test = _flow_edges(uv.reshape(b, h, w, 2).permute(0, 3, 1, 2), window, threshold)
+        test = flow_edges(uv.reshape(b, h, w, 2).permute(0, 3, 1, 2), window, threshold)
         cover = _box_sum(test.to(dt), aggregate) > 0  # the tested pixels and their aggregate boxes
         sel = cover.reshape(b, h, w).nonzero()  # (M, 3), sorted by batch
         if sel.shape[0] == 0:
             break
-        # the cover pixels (the tested ones and their aggregate boxes) in a dense (B, m) layout of "slots"
-        col, m = _padded_layout(sel, b)
-        yy = torch.zeros(b, m, dtype=torch.long, device=dev)
-        xx = torch.zeros_like(yy)
-        yy[sel[:, 0], col], xx[sel[:, 0], col] = sel[:, 1], sel[:, 2]  # padding slots: pixel 0 (ignored)
-        real = torch.zeros(b, m, dtype=torch.bool, device=dev)
-        real[sel[:, 0], col] = True
-        bidx = torch.arange(b, device=dev).reshape(b, 1)
-        # where each slot's cost goes in the padded box-sum image (padding slots: a discarded last element)
-        pix = torch.where(real, bidx * (hp * wp) + (yy + a) * wp + xx + a, b * hp * wp).reshape(b * m)
         at = test.reshape(n).nonzero()[:, 0]  # the tested pixels (all are cover pixels), flat
-        desc_t = torch.gather(ct_bk, 2, (yy * w + xx)[:, None].expand(b, k, m)).unsqueeze(2)  # (B, K, 1, m)
-        xy = torch.stack([xx, yy], dim=-1).to(dt).unsqueeze(1)  # (B, 1, m, 2)
-        # flat row start and column of every distinct candidate shift (replicated borders), (B, shifts, m)
-        rows = torch.stack([bidx * hw + (yy + d).clamp(0, h - 1) * w for d in shifts_y], dim=1)
-        cols = torch.stack([(xx + d).clamp(0, w - 1) for d in shifts_x], dim=1)
-        group = max(1, int(chunk_elements) // max(b * m * k, 1))
-        buf = torch.zeros(min(group, len(offsets)), b * hp * wp + 1, dtype=dt, device=dev)
-        best_sum = best_idx = None
-        o0 = 0
-        while o0 < len(offsets):
-            o1 = 1 if o0 == 0 else min(len(offsets), o0 + group)
-            c = o1 - o0
-            if c == 1:
-                src = rows[:, iy_list[o0] : iy_list[o0] + 1] + cols[:, ix_list[o0] : ix_list[o0] + 1]  # (B, 1, m)
-            else:
-                src = rows.index_select(1, iy[o0:o1]) + cols.index_select(1, ix[o0:o1])  # (B, c, m)
-            # (B, c, m, 2): where each candidate maps the slot's pixel in the source
-            pxy = uv.index_select(0, src.reshape(-1)).reshape(b, c, m, 2) + xy
-            samp = F.grid_sample(cs, pxy * scale - 1.0, mode="bilinear", padding_mode="border", align_corners=True)
-            cost = (samp - desc_t).abs_().mean(1)  # (B, c, m)
-            cost.masked_fill_((torch.clamp(pxy, low, high) != pxy).any(-1), 1.0)  # outside the source: 1
-            # summed cost of the candidate field over the aggregate box of each tested pixel (one count for all
-            # candidates of a pixel: the sums rank them as the means do)
-            sums = _box_sums_at(cost.transpose(0, 1).reshape(c, b * m), pix, at, (b, h, w), a, buf[:c])
-            for j in range(c):  # strictly better only: ties keep the earlier candidate (the current flow)
-                if best_sum is None:
-                    best_sum, best_idx = sums[0], torch.zeros_like(at)
-                    continue
-                better = sums[j] < best_sum
-                best_sum = torch.where(better, sums[j], best_sum)
-                best_idx = torch.where(better, o0 + j, best_idx)
-            o0 = o1
+        best_sum, best_idx = _best_candidates(uv, cs, ct_bk, offsets, sel, at, (b, h, w), scale, aggregate,
+                                              chunk_elements)
         keep = best_sum / count[at % hw] <= max_cost  # only tested pixels with a good match change
         tb, trem = at // hw, at % hw
         ty, tx = trem // w, trem % w
@@ -279,6 +210,68 @@ def select_flow_candidates(flow: torch.Tensor, source: torch.Tensor, target: tor
         uv = uv.clone()
         uv[at[keep]] = new[keep]
     return uv.reshape(b, h, w, 2).permute(0, 3, 1, 2).contiguous()
+
+
+def _best_candidates(uv: torch.Tensor, cs: torch.Tensor, ct_bk: torch.Tensor, offsets: list[tuple[int, int]],
+                 sel: torch.Tensor, at: torch.Tensor, shape: tuple[int, int, int], scale: torch.Tensor,
+                 aggregate: int, chunk_elements: int) -> tuple[torch.Tensor, ...]:
+    """Summed box cost of the best candidate at the tested pixels ``at`` and its index (``(T,)`` each), evaluated on
+    the cover pixels ``sel`` only (gathered into a dense ``(B, m)`` layout of slots)."""
+    b, h, w = shape
+    hw = h * w
+    dev, dt = uv.device, uv.dtype
+    k = ct_bk.shape[1]
+    a = aggregate // 2
+    hp, wp = h + 2 * a, w + 2 * a  # the zero-padded image of the box sums
+    low, high = torch.zeros(2, dtype=dt, device=dev), torch.tensor([w - 1, h - 1], dtype=dt, device=dev)
+    shifts_y, shifts_x = sorted({o[0] for o in offsets}), sorted({o[1] for o in offsets})
+    iy_list, ix_list = [shifts_y.index(o[0]) for o in offsets], [shifts_x.index(o[1]) for o in offsets]
+    iy, ix = torch.tensor(iy_list, device=dev), torch.tensor(ix_list, device=dev)
+    # the cover pixels (the tested ones and their aggregate boxes) in a dense (B, m) layout of "slots"
+    col, m = _padded_layout(sel, b)
+    yy = torch.zeros(b, m, dtype=torch.long, device=dev)
+    xx = torch.zeros_like(yy)
+    yy[sel[:, 0], col], xx[sel[:, 0], col] = sel[:, 1], sel[:, 2]  # padding slots: pixel 0 (ignored)
+    real = torch.zeros(b, m, dtype=torch.bool, device=dev)
+    real[sel[:, 0], col] = True
+    bidx = torch.arange(b, device=dev).reshape(b, 1)
+    # where each slot's cost goes in the padded box-sum image (padding slots: a discarded last element)
+    pix = torch.where(real, bidx * (hp * wp) + (yy + a) * wp + xx + a, b * hp * wp).reshape(b * m)
+    desc_t = torch.gather(ct_bk, 2, (yy * w + xx)[:, None].expand(b, k, m)).unsqueeze(2)  # (B, K, 1, m)
+    xy = torch.stack([xx, yy], dim=-1).to(dt).unsqueeze(1)  # (B, 1, m, 2)
+    # flat row start and column of every distinct candidate shift (replicated borders), (B, shifts, m)
+    rows = torch.stack([bidx * hw + (yy + d).clamp(0, h - 1) * w for d in shifts_y], dim=1)
+    cols = torch.stack([(xx + d).clamp(0, w - 1) for d in shifts_x], dim=1)
+    group = max(1, int(chunk_elements) // max(b * m * k, 1))
+    buf = torch.zeros(min(group, len(offsets)), b * hp * wp + 1, dtype=dt, device=dev)
+    best_sum = best_idx = None
+    o0 = 0
+    while o0 < len(offsets):
+        o1 = 1 if o0 == 0 else min(len(offsets), o0 + group)
+        c = o1 - o0
+        if c == 1:
+            src = rows[:, iy_list[o0] : iy_list[o0] + 1] + cols[:, ix_list[o0] : ix_list[o0] + 1]  # (B, 1, m)
+        else:
+            src = rows.index_select(1, iy[o0:o1]) + cols.index_select(1, ix[o0:o1])  # (B, c, m)
+        # (B, c, m, 2): where each candidate maps the slot's pixel in the source
+        pxy = uv.index_select(0, src.reshape(-1)).reshape(b, c, m, 2) + xy
+        # zero padding reads outside the image only taps of weight 0 (a position on the last row or column) or of
+        # positions outside the source (cost 1 below): the costs of border padding, at less work
+        samp = F.grid_sample(cs, pxy * scale - 1.0, mode="bilinear", padding_mode="zeros", align_corners=True)
+        cost = (samp - desc_t).abs_().mean(1)  # (B, c, m)
+        cost.masked_fill_((torch.clamp(pxy, low, high) != pxy).any(-1), 1.0)  # outside the source: 1
+        # summed cost of the candidate field over the aggregate box of each tested pixel (one count for all
+        # candidates of a pixel: the sums rank them as the means do)
+        sums = _box_sums_at(cost.transpose(0, 1).reshape(c, b * m), pix, at, (b, h, w), a, buf[:c])
+        for j in range(c):  # strictly better only: ties keep the earlier candidate (the current flow)
+            if best_sum is None:
+                best_sum, best_idx = sums[0], torch.zeros_like(at)
+                continue
+            better = sums[j] < best_sum
+            best_sum = torch.where(better, sums[j], best_sum)
+            best_idx = torch.where(better, o0 + j, best_idx)
+        o0 = o1
+    return best_sum, best_idx
 
 
 def _nearest_index(ok: torch.Tensor, dim: int, reverse: bool) -> torch.Tensor:

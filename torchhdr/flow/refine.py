@@ -137,16 +137,33 @@ def weighted_median_flow(flow: torch.Tensor, guide: torch.Tensor, *, size: int =
     return out_flat.reshape(2, b, h, w).permute(1, 0, 2, 3).contiguous()
 
 
-def flow_edges(flow: torch.Tensor, size: int, threshold: float) -> torch.Tensor:
-    """``(B, 2, H, W) -> (B, 1, H, W)`` bool: pixels whose window of ``size`` pixels holds flows differing by more
-    than ``threshold`` pixels in either component (where a median can change the flow)."""
+def _window_max(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
+    """Maximum over the ``size`` (odd) positions centred on each one along ``dim`` (-inf outside): the result of
+    ``max_pool1d`` by doubling (maxima over 2, 4, 8, ... positions, then two overlapping ones), a few elementwise
+    maxima whatever the size."""
     r = size // 2
+    n = x.shape[dim]
+    pad = [0, 0] * (x.dim() - 1 - dim % x.dim()) + [r, r]
+    m = F.pad(x, pad, value=float("-inf"))  # position i of m: x[i - r]
+    span = 1
+    while 2 * span <= size:
+        m = torch.maximum(m.narrow(dim, 0, m.shape[dim] - span), m.narrow(dim, span, m.shape[dim] - span))
+        span *= 2
+    return torch.maximum(m.narrow(dim, 0, n), m.narrow(dim, size - span, n))
 
-    def window_max(x: torch.Tensor) -> torch.Tensor:  # separable: rows, then columns (same as a square pool)
-        x = F.max_pool2d(x, (1, size), stride=1, padding=(0, r))
-        return F.max_pool2d(x, (size, 1), stride=1, padding=(r, 0))
 
-    hi = window_max(flow)
-    lo = -window_max(-flow)
-    return ((hi - lo) > threshold).any(dim=1, keepdim=True)
+def flow_edges(flow: torch.Tensor, size: int, threshold: float) -> torch.Tensor:
+    """``(B, 2, H, W) -> (B, 1, H, W)`` bool: pixels whose window of ``size x size`` pixels (odd; clipped at the
+    borders) holds flows differing by more than ``threshold`` pixels in either component (where a median can change
+    the flow). Exact separable window maxima of the flow and of its negation together (the result of square
+    ``max_pool2d`` windows at a few elementwise maxima per pixel).
 
+    Example:
+        >>> f = torch.zeros(1, 2, 1, 7); f[0, 0, 0, 4:] = 3.0
+        >>> flow_edges(f, 3, 1.0)[0, 0, 0].tolist()
+        [False, False, False, True, True, False, False]
+    """
+    both = torch.cat([flow, -flow], dim=1)
+    m = _window_max(_window_max(both, size, -1), size, -2)
+    c = flow.shape[1]
+    return ((m[:, :c] + m[:, c:]) > threshold).any(dim=1, keepdim=True)

@@ -45,7 +45,13 @@ Large displacements and occlusions (optional, ``select_iterations > 0``): after 
 motion boundaries of the coarse-to-fine solution back onto the image edges; at the finest level pixels left
 without a match (``fill_threshold``, mostly occlusions) take the flow of the most similar-coloured matched pixel
 among their nearest matched neighbours in the four axis directions (:func:`torchhdr.flow.candidates.
-fill_unmatched`), and ``select_refine`` warps of the solver then restore sub-pixel accuracy.
+fill_unmatched`), and ``select_refine`` warps of the solver then restore sub-pixel accuracy (at the finest level
+only: at a coarser level the warps of the next level do). Pixels are tested where the flow range of their 17 x 17
+window exceeds 3.5 px. The solve before a selection skips the non-local median wherever a later one follows (the
+selection re-draws the motion boundaries it would place): with ``select_refine > 0`` the median runs after the
+re-solve of the finest level. On the 0.37 MP Middlebury motorcycle pair (2 threads)
+``select_iterations=2, fill_threshold=0.1`` takes about 1.9 times the plain solver's time (EPE 1.43 px against
+2.74 px); a third round adds about 0.8 s for no measured gain.
 
 Clipping (per channel): a channel value within ``clip`` of 0 or 1 in the target, or in the source at ``p + w(p)``,
 or a pixel that maps outside the source, contributes no data term; the mask is eroded by one pixel so that no
@@ -75,7 +81,7 @@ from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..imf.histogram import apply_imf, imf_histogram
 from .candidates import fill_unmatched, select_flow_candidates
-from .refine import flow_edges, flow_visibility, weighted_median_flow
+from .refine import _window_max, flow_edges, flow_visibility, weighted_median_flow
 
 __all__ = [
     "FlowGradientConstancy",
@@ -364,7 +370,8 @@ def _solve_level(src: torch.Tensor, tgt: torch.Tensor, rel_s: torch.Tensor, rel_
         warped, inside = warp_flow(torch.cat([src, rel_s], dim=1), flow)
         ws, wrel = warped[:, :c], warped[:, c:]
         valid = ((rel_t > 0.5) & (wrel > 0.5) & inside).to(tgt.dtype)
-        valid = -F.max_pool2d(-valid, 3, stride=1, padding=1)  # erode: no constraint across a clipping edge
+        # erode (3 x 3 minimum, separable exact window maxima): no constraint across a clipping edge
+        valid = -_window_max(_window_max(-valid, 3, -1), 3, -2)
         terms = _terms(ws, t_deriv, tgt, valid, cfg["zeta"], cfg["gamma"])
         d = torch.zeros_like(flow)
         for _ in range(cfg["fixed_point_iterations"]):
@@ -410,22 +417,35 @@ def _nl_median(src: torch.Tensor, tgt: torch.Tensor, flow: torch.Tensor, cfg: di
 # the census of the selection and the fill: the 8-pixel sparse census at distance 2 (a third of the descriptor work
 # of the full 5 x 5 census; on the Middlebury motorcycle pair EPE 1.417 px against 1.450 px with the full one)
 _SELECT_CENSUS = {"census_radius": 2, "census_step": 2}
-# pixels tested by the selection: flow range above 2.5 px in their 17 x 17 window (2.0: ~15 % more tested pixels
-# for the same motorcycle EPE, 1.417 px against 1.416 px)
-_SELECT_THRESHOLD = 2.5
+# pixels tested by the selection: flow range above 3.5 px in their 17 x 17 window (on the motorcycle pair, with
+# select_iterations=2: EPE 1.435 px in 3.4 s; 2.5 px: 1.403 px in 4.3 s, a third more tested pixels)
+_SELECT_THRESHOLD = 3.5
+
+
+def _pre_selection(cfg: dict, fine: bool) -> dict:
+    """The solver settings of a level before its candidate selection: no non-local median where a later one
+    follows, since the selection re-draws the motion boundaries the median would place. The selection levels are
+    the finest ones, so a later median is that of the finest level's re-solve (``select_refine > 0``); without a
+    re-solve the finest level keeps its own. (Motorcycle pair, ``select_iterations=3``, 2.5 px test threshold:
+    EPE 1.413 px against 1.440 px with the medians, 0.8 s less.)"""
+    if cfg["nl_median"] > 1 and (not fine or cfg["select_refine"] > 0):
+        return dict(cfg, nl_median=0)
+    return cfg
 
 
 def _select_and_fill(src_sharp: torch.Tensor, tgt_sharp: torch.Tensor, level: torch.Tensor, c: int,
                      flow: torch.Tensor, cfg: dict, runner) -> torch.Tensor:
-    """Candidate selection (and, at the finest level, the fill of unmatched pixels), then ``select_refine`` more
-    warps of the level. ``level``: the pyramid level (source, target, reliabilities concatenated)."""
+    """Candidate selection; at the finest level also the fill of unmatched pixels and ``select_refine`` more warps
+    of the level (at a coarser level the warps of the next finer level restore sub-pixel accuracy: re-solving there
+    too costs ~1 s on the 0.37 MP motorcycle pair for 0.02 px of EPE). ``level``: the pyramid level (source,
+    target, reliabilities concatenated)."""
     fine = level.shape[-2:] == tgt_sharp.shape[-2:]
     src, tgt = (src_sharp, tgt_sharp) if fine else (level[:, :c], level[:, c : 2 * c])
     flow = select_flow_candidates(flow, src, tgt, radii=cfg["select_radii"], iterations=cfg["select_iterations"],
                                   threshold=_SELECT_THRESHOLD, **_SELECT_CENSUS)
     if fine and cfg["fill_threshold"] > 0:
         flow = fill_unmatched(flow, src, tgt, threshold=cfg["fill_threshold"], **_SELECT_CENSUS)
-    if cfg["select_refine"] > 0:
+    if fine and cfg["select_refine"] > 0:  # coarser levels: the next level's warps refine the selection
         flow = _solve_level(level[:, :c], level[:, c : 2 * c], level[:, 2 * c : 3 * c], level[:, 3 * c :], flow,
                             dict(cfg, warps=cfg["select_refine"]), runner)
     return flow
@@ -521,10 +541,12 @@ def flow_gradient_constancy(
         select_iterations: rounds of discrete candidate selection (:func:`torchhdr.flow.candidates.
             select_flow_candidates`: pixels near flow discontinuities try the flows of pixels at ``select_radii``
             in 8 directions and keep the best census match) after the solve of each of the ``select_levels``
-            finest levels; 0 = off (default; about 4-9 times the run time of the plain solver).
+            finest levels; 0 = off (default); 2 with ``fill_threshold=0.1`` is the accurate mode (about twice
+            the run time of the plain solver).
         select_levels: number of the finest pyramid levels where candidate selection runs (>= 1).
         select_radii: candidate distances (pixels of the level, positive ints).
-        select_refine: warps of the variational solver re-run on the level after the selection (0 = none).
+        select_refine: warps of the variational solver re-run on the finest level after its selection and fill
+            (0 = none); after the selection at a coarser level the next level's warps refine the flow.
         fill_threshold: at the finest level, after the selection, pixels whose aggregated census cost exceeds
             this (in [0, 1); 0 = off) take the flow of the nearest matched pixel left, right, above or below that
             is most similar in colour (:func:`torchhdr.flow.candidates.fill_unmatched`: occlusions); needs
@@ -602,9 +624,10 @@ def _flow_pairs(source: torch.Tensor, target: torch.Tensor, cfg: dict) -> torch.
             ph, pw = flow.shape[-2:]
             flow = F.interpolate(flow, size=(lh, lw), mode="bilinear", align_corners=False)
             flow = flow * torch.tensor([lw / pw, lh / ph], dtype=work, device=flow.device).reshape(1, 2, 1, 1)
+        select = cfg["select_iterations"] > 0 and (lh, lw) in sizes[: cfg["select_levels"]]
         flow = _solve_level(level[:, :c], level[:, c : 2 * c], level[:, 2 * c : 3 * c], level[:, 3 * c :], flow,
-                            cfg, runner)
-        if cfg["select_iterations"] > 0 and (lh, lw) in sizes[: cfg["select_levels"]]:
+                            _pre_selection(cfg, (lh, lw) == (h, w)) if select else cfg, runner)
+        if select:
             flow = _select_and_fill(src_sharp, tgt_sharp, level, c, flow, cfg, runner)
     return flow.to(target.dtype)
 

@@ -236,3 +236,14 @@ def test_pipeline_flow_then_warp_aligns_frames():
     aligned = expose(rad, 1.0).float()  # what the moved frame looks like in the reference view
     err = (out["images"][:, 0] - aligned).abs()[m.expand(1, 3, H, W)].mean()
     assert float(err) < 0.01
+
+
+def test_accurate_preset_resolves_to_the_selection_settings():
+    from torchhdr.pipeline.config import load_config
+
+    cfg = load_config({"version": 1, "name": "t", "inputs": ["images"], "outputs": ["flow"],
+                       "steps": [{"op": "flow.gradient_constancy", "preset": "accurate", "args": {"warps": 2}}]})
+    assert cfg["steps"][0]["args"] == {"select_iterations": 2, "fill_threshold": 0.1, "warps": 2}
+    x = torch.rand(1, 2, 3, 24, 32, generator=torch.Generator().manual_seed(0))
+    op = FlowGradientConstancy(**cfg["steps"][0]["args"])
+    assert torch.equal(op(x), flow_to_reference(x, select_iterations=2, fill_threshold=0.1, warps=2))

@@ -19,7 +19,8 @@ Two methods:
 * ``"robust"`` (default): BT.601 grey of the RGB frame; 2x2 mean pyramid whose top level keeps at least
   ``min_size`` pixels on its short side; an exhaustive search of ``+-max_shift`` pixels at the top level scored by
   the XOR fraction (XOR count / compared pixels, so large shifts are not favoured by their smaller overlap); the
-  ``candidates`` best well-separated top-level shifts refined level by level, the winner being the candidate with
+  ``candidates`` best well-separated top-level shifts refined level by level (the better half kept after each
+  level below the top, one from 128 px on the short side), the winner being the candidate with
   the lowest XOR fraction at full resolution. When ``max_shift`` exceeds 2% of the short side (small frames,
   large shifts), every hypothesis thresholds both frames at the medians of their OVERLAP only (the frames see
   different parts of the scene, which moves a global median noticeably), and a final one-pixel polish recomputes
@@ -78,6 +79,8 @@ _OVERLAP_RATIO = 0.02
 
 #: a candidate set is pruned to its best member once a level's short side reaches this many pixels
 _PRUNE_SIDE = 128
+#: below the top level, hypotheses beyond this many are halved per level (the better half by score)
+_HALVE_ABOVE = 2
 
 _M1 = 0x5555555555555555
 _M2 = 0x3333333333333333
@@ -844,6 +847,10 @@ def _search_robust(pyr: list[torch.Tensor], i_ref, i_mov, centre: torch.Tensor, 
         if kk > 1 and min(lh, lw) >= _PRUNE_SIDE and level > 0:
             i = score.argmin(dim=1)
             cand, score = cand[rows, i].unsqueeze(1), score[rows, i].unsqueeze(1)
+        elif kk > _HALVE_ABOVE and level < top and level > 0:  # below the top: keep the better half
+            keep = score.topk(max(_HALVE_ABOVE, kk // 2), dim=1, largest=False, sorted=True).indices
+            cand = cand.gather(1, keep[..., None].expand(m, keep.shape[1], 2))
+            score = score.gather(1, keep)
     i = score.argmin(dim=1)
     best, score = cand[rows, i], score[rows, i]
     if overlap_medians:  # polish: thresholds at the chosen shift, until no one-pixel move is better
@@ -1011,8 +1018,9 @@ def align_mtb(
         max_shift: robust only: largest shift of a frame to the reference searched exhaustively at the top level,
             full-resolution pixels (the refinement reaches up to ``2^levels - 1`` further).
         min_size: robust only: the coarsest level keeps at least this many pixels on its short side.
-        candidates: robust only: top-level hypotheses refined down the pyramid (8: 160/160 frames exact on 40
-            seeded 512x384 shaken stacks, against 158/160 with 4; the same time at 4000x3000, 1.3x at 512x384).
+        candidates: robust only: top-level hypotheses refined down the pyramid, the better half kept after each
+            level below the top (8: 160/160 frames exact on 40 seeded 512x384 shaken stacks, against 158/160 with
+            4 and no halving; 0.9x the time of that at 512x384, the same at 4000x3000).
         pairs: ``"neighbour"``: each frame against its neighbour towards the reference, shifts summed along the
             chain (frames ordered by exposure, as captured); ``"reference"``: every frame against the reference
             (OpenCV's choice).

@@ -280,3 +280,18 @@ def test_flow_edges_equal_the_pooled_definition(dtype, device):
             expected = ((hi - lo) > threshold).any(1, keepdim=True)
             assert torch.equal(flow_edges(flow, size, threshold), expected), (size, threshold)
     assert 0 < float(flow_edges(flow, 5, 8.0).float().mean()) < 1
+
+
+@pytest.mark.parametrize("step", [1, 2])
+def test_census_equals_its_definition_batched(dtype, device, step):
+    """Each channel is the sigmoid of the replicated-border shifted difference of the channel mean, per image of a
+    batch (the channels are written in place into one tensor)."""
+    x = torch.cat([texture(11, 14, 6, 0.1, 0.9), texture(11, 14, 7, 0.2, 0.8)]).to(device, dtype)
+    got = census_descriptor(x, radius=2, softness=0.05, step=step)
+    g = x.mean(1, keepdim=True)
+    ys, xs = torch.meshgrid(torch.arange(11, device=device), torch.arange(14, device=device), indexing="ij")
+    want = [torch.sigmoid((g[..., (ys + dy).clamp(0, 10), (xs + dx).clamp(0, 13)] - g) / 0.05)
+            for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0) and not (dy % step or dx % step)]
+    assert got.shape == (2, len(want), 11, 14) and got.dtype == dtype
+    assert torch.allclose(got, torch.cat(want, dim=1), atol=1e-6)
+    assert not torch.allclose(got[0], got[1])

@@ -63,13 +63,14 @@ def census_descriptor(image: torch.Tensor, *, radius: int = 2, softness: float =
     r, s = int(radius), int(step)
     h, w = g.shape[-2:]
     p = F.pad(g, (r, r, r, r), mode="replicate")
-    bits = []
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            if (dy == 0 and dx == 0) or dy % s or dx % s:
-                continue
-            bits.append(torch.sigmoid((p[..., r + dy : r + dy + h, r + dx : r + dx + w] - g) / softness))
-    return torch.cat(bits, dim=1)
+    offsets = [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1)
+               if not ((dy == 0 and dx == 0) or dy % s or dx % s)]
+    out = g.new_empty(g.shape[0], len(offsets), h, w)
+    for i, (dy, dx) in enumerate(offsets):  # written in place (no concatenation of the channels)
+        o = out[:, i : i + 1]
+        torch.sub(p[..., r + dy : r + dy + h, r + dx : r + dx + w], g, out=o)
+        o.div_(softness).sigmoid_()
+    return out
 
 
 def _padded_layout(sel: torch.Tensor, b: int) -> tuple[torch.Tensor, int]:
@@ -104,12 +105,14 @@ def _box_sums_at(values: torch.Tensor, pixels: torch.Tensor, at: torch.Tensor, s
     b, h, w = shape
     buf.index_copy_(1, pixels, values)
     p = buf[:, :-1].reshape(-1, b, h + 2 * a, w + 2 * a)
-    rows = p[..., 0:w]
-    for i in range(1, 2 * a + 1):
-        rows = rows + p[..., i : i + w]
-    sums = rows[..., 0:h, :]
-    for i in range(1, 2 * a + 1):
-        sums = sums + rows[..., i : i + h, :]
+    if a == 0:
+        return p.reshape(-1, b * h * w).index_select(1, at)
+    rows = p[..., 0:w] + p[..., 1 : 1 + w]  # in place from here: fresh large tensors cost page faults
+    for i in range(2, 2 * a + 1):
+        rows.add_(p[..., i : i + w])
+    sums = rows[..., 0:h, :] + rows[..., 1 : 1 + h, :]
+    for i in range(2, 2 * a + 1):
+        sums.add_(rows[..., i : i + h, :])
     return sums.reshape(-1, b * h * w).index_select(1, at)
 
 
@@ -244,6 +247,10 @@ def _best_candidates(uv: torch.Tensor, cs: torch.Tensor, ct_bk: torch.Tensor, of
     cols = torch.stack([(xx + d).clamp(0, w - 1) for d in shifts_x], dim=1)
     group = max(1, int(chunk_elements) // max(b * m * k, 1))
     buf = torch.zeros(min(group, len(offsets)), b * hp * wp + 1, dtype=dt, device=dev)
+    # the flow rows as single elements of twice the width (a 1-D gather of 8 or 16 bytes is ~2x faster than one of
+    # 2-element rows)
+    uv_rows = uv.view(torch.float64 if dt == torch.float32 else torch.complex128).reshape(-1) \
+        if dt in (torch.float32, torch.float64) and uv.is_contiguous() else None
     best_sum = best_idx = None
     o0 = 0
     while o0 < len(offsets):
@@ -254,22 +261,30 @@ def _best_candidates(uv: torch.Tensor, cs: torch.Tensor, ct_bk: torch.Tensor, of
         else:
             src = rows.index_select(1, iy[o0:o1]) + cols.index_select(1, ix[o0:o1])  # (B, c, m)
         # (B, c, m, 2): where each candidate maps the slot's pixel in the source
-        pxy = uv.index_select(0, src.reshape(-1)).reshape(b, c, m, 2) + xy
+        if uv_rows is not None:
+            pxy = uv_rows.index_select(0, src.reshape(-1)).view(dt).reshape(b, c, m, 2).add_(xy)
+        else:
+            pxy = uv.index_select(0, src.reshape(-1)).reshape(b, c, m, 2).add_(xy)
+        # outside the source: a coordinate changed by the clamp (the 2 flags of a position read as one int16)
+        outside = torch.ne(torch.clamp(pxy, low, high), pxy).view(torch.int16).squeeze(-1) != 0
         # zero padding reads outside the image only taps of weight 0 (a position on the last row or column) or of
         # positions outside the source (cost 1 below): the costs of border padding, at less work
-        samp = F.grid_sample(cs, pxy * scale - 1.0, mode="bilinear", padding_mode="zeros", align_corners=True)
-        cost = (samp - desc_t).abs_().mean(1)  # (B, c, m)
-        cost.masked_fill_((torch.clamp(pxy, low, high) != pxy).any(-1), 1.0)  # outside the source: 1
+        # (grid_sample beats a manual bilinear gather of a channels-last descriptor, 4 rows of K = 8 and a blend,
+        # by 2x on 1 MP, and a table of the 4 taps per pixel by 3.5x)
+        samp = F.grid_sample(cs, pxy.mul_(scale).sub_(1.0), mode="bilinear", padding_mode="zeros",
+                             align_corners=True)
+        cost = samp.sub_(desc_t).abs_().mean(1)  # (B, c, m)
+        cost.masked_fill_(outside, 1.0)
         # summed cost of the candidate field over the aggregate box of each tested pixel (one count for all
         # candidates of a pixel: the sums rank them as the means do)
         sums = _box_sums_at(cost.transpose(0, 1).reshape(c, b * m), pix, at, (b, h, w), a, buf[:c])
         for j in range(c):  # strictly better only: ties keep the earlier candidate (the current flow)
             if best_sum is None:
-                best_sum, best_idx = sums[0], torch.zeros_like(at)
+                best_sum, best_idx = sums[0].clone(), torch.zeros_like(at)
                 continue
             better = sums[j] < best_sum
-            best_sum = torch.where(better, sums[j], best_sum)
-            best_idx = torch.where(better, o0 + j, best_idx)
+            torch.minimum(best_sum, sums[j], out=best_sum)
+            best_idx.masked_fill_(better, o0 + j)
         o0 = o1
     return best_sum, best_idx
 

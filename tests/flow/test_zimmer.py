@@ -244,6 +244,9 @@ def test_accurate_preset_resolves_to_the_selection_settings():
     cfg = load_config({"version": 1, "name": "t", "inputs": ["images"], "outputs": ["flow"],
                        "steps": [{"op": "flow.gradient_constancy", "preset": "accurate", "args": {"warps": 2}}]})
     assert cfg["steps"][0]["args"] == {"select_iterations": 2, "fill_threshold": 0.1, "warps": 2}
+    over = load_config({"version": 1, "name": "t", "inputs": ["images"], "outputs": ["flow"],
+                        "steps": [{"op": "flow.gradient_constancy", "preset": "accurate", "args": {"warps": 4}}]})
+    assert over["steps"][0]["args"]["warps"] == 4  # step args override the preset
     x = torch.rand(1, 2, 3, 24, 32, generator=torch.Generator().manual_seed(0))
     op = FlowGradientConstancy(**cfg["steps"][0]["args"])
     assert torch.equal(op(x), flow_to_reference(x, select_iterations=2, fill_threshold=0.1, warps=2))

@@ -38,11 +38,13 @@ from ..core.checks import (
 )
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
+from . import pyramids as _pyr
 from .pyramids import (
     _blend,
     _down_rows_ws,
     _reflect_list,
     _resolve_levels,
+    _sc,
     _work,
     _Workspace,
 )
@@ -226,7 +228,7 @@ def _sqrt_(x: torch.Tensor, space: _Workspace) -> torch.Tensor:
     again after: ``sqrt(x + z) - z`` with ``z = (x == 0)`` (exact: ``z`` is 0 wherever ``x`` is not)."""
     if x.device.type != "cpu":
         return x.sqrt_()
-    z = torch.eq(x, 0.0, out=space.get("zero", x.shape))
+    z = torch.eq(x, _sc(0.0, x.dtype), out=space.get("zero", x.shape))
     return x.add_(z).sqrt_().sub_(z)
 
 
@@ -282,7 +284,7 @@ def _chunk_weight_into(
     v = _chunk_views(f, c, rr, w, space, space64)
     src, xi = v["src"], v["xi"]
     if opencv:  # 8-bit levels (the source chunk is read once; everything after runs in cache)
-        torch.mul(xh, 255.0, out=src).round_().mul_(_f32(1.0 / 255.0))
+        torch.mul(xh, _sc(255.0, src.dtype), out=src).round_().mul_(_sc(_f32(1.0 / 255.0), src.dtype))
     else:
         src.copy_(xh)
     have = False
@@ -293,17 +295,17 @@ def _chunk_weight_into(
         else:
             red, green, blue = v["rgb"]
             if opencv and space64 is None:  # fma(R, w_R, fma(B, w_B, G w_G)) in two fused float32 calls
-                torch.mul(green, _f32(gw[1]), out=gi)
+                torch.mul(green, _sc(_f32(gw[1]), gi.dtype), out=gi)
                 gi.add_(blue, alpha=_f32(gw[2])).add_(red, alpha=_f32(gw[0]))
             elif opencv:
                 t64 = v["t64"]
-                torch.mul(green, _f32(gw[1]), out=gi)
+                torch.mul(green, _sc(_f32(gw[1]), gi.dtype), out=gi)
                 t64.copy_(gi).add_(blue, alpha=_f32(gw[2]))
                 gi.copy_(t64)
                 t64.copy_(gi).add_(red, alpha=_f32(gw[0]))
                 gi.copy_(t64)
             else:
-                torch.mul(red, gw[0], out=gi)
+                torch.mul(red, _sc(gw[0], gi.dtype), out=gi)
                 gi.add_(green, alpha=gw[1]).add_(blue, alpha=gw[2])
         for dst, s_ in (v["pad_l"], v["pad_r"]):
             dst.copy_(s_)
@@ -318,7 +320,7 @@ def _chunk_weight_into(
         if opencv:
             red, green, blue = v["rgb_i"]
             d = v["dev"]
-            torch.add(blue, green, out=mean).add_(red).mul_(_f32(1.0 / 3.0))
+            torch.add(blue, green, out=mean).add_(red).mul_(_sc(_f32(1.0 / 3.0), mean.dtype))
             torch.sub(blue, mean, out=sat)
             sat.mul_(sat)
             for ch in (green, red):
@@ -342,7 +344,49 @@ def _chunk_weight_into(
         have = True
     if not have:
         out.fill_(1.0)
-    out.add_(_EPS)
+    out.add_(_sc(_EPS, out.dtype))
+
+
+def _normalised_rows(
+    x: torch.Tensor,
+    r0: int,
+    r1: int,
+    dst: torch.Tensor,
+    mask: torch.Tensor | None,
+    space: _Workspace,
+    space64: _Workspace | None,
+    args: tuple,
+) -> torch.Tensor:
+    """Weights of rows ``[r0, r1)`` of the frames ``x`` ``(B * N, C, H, W)``, masked and normalised over the N
+    frames, into ``dst`` ``(B, N, 1, r1 - r0, W)`` (no autograd; reused buffers). Returns the rows read,
+    ``(B * N, C, r1 - r0 + 2, W)`` (one halo row each side, in the work dtype), for the caller to use while in
+    cache."""
+    wc, ws, we, sigma, gw, opencv = args
+    xin = _rows(x, r0, r1)
+    if opencv and xin.dtype != space.dtype:  # opencv_levels converts to float32 first
+        xin = space.get("in", xin.shape).copy_(xin)
+    _chunk_weight_into(xin, dst.flatten(0, 1), space, space64, wc, ws, we, sigma, gw, opencv)
+    if mask is not None:
+        m = mask[..., r0:r1, :]
+        dst.masked_fill_(~(m.all(dim=2, keepdim=True) if m.shape[2] > 1 else m), 0.0)
+    tot = space.get("total", (dst.shape[0], 1, 1, r1 - r0, dst.shape[-1]))
+    torch.sum(dst, dim=1, keepdim=True, out=tot).clamp_min_(_sc(torch.finfo(space.dtype).tiny, space.dtype))
+    dst.div_(tot)
+    return xin
+
+
+def _chunk_rows(b: int, n: int, w: int) -> int:
+    """Rows per chunk of the weight pass (even: rows ``[r0, r1)`` give pyr_down rows ``[r0 / 2, (r1 + 1) // 2)``)."""
+    step = max(2, _CHUNK_PIXELS // max(w * b * n, 1))
+    return step - step % 2
+
+
+def _spaces(images: torch.Tensor, wk: torch.dtype, wc: float, opencv: bool):
+    space = _Workspace(images.device, wk)
+    space64 = None
+    if opencv and images.shape[2] == 3 and wc != 0.0 and not _fused_add(images.device):
+        space64 = _Workspace(images.device, torch.float64)
+    return space, space64
 
 
 def _weights(
@@ -354,63 +398,26 @@ def _weights(
     sigma: float,
     gw,
     arithmetic: str = "default",
-    reduce: bool = False,
 ):
-    """Normalised weights ``(B, N, 1, H, W)`` in the work dtype (float32 for ``opencv``); no checks. With
-    ``reduce`` (no autograd): ``(weights, reduced, base)``, ``reduced`` the frames' pyr_down ``(B, N, C, (H + 1)
-    // 2, (W + 1) // 2)`` and ``base = sum_n w_n x_n`` ``(B, C, H, W)``, computed chunk by chunk while the rows are
-    in cache (the blend's first level and full-size term, see :func:`~torchhdr.fusion.pyramids._blend_ws`); both
-    None unless the frames are in the work dtype."""
+    """Normalised weights ``(B, N, 1, H, W)`` in the work dtype (float32 for ``opencv``); no checks. Without
+    autograd chunk by chunk of rows in reused buffers (:func:`_normalised_rows`)."""
     b, n, _, h, w = images.shape
     opencv = arithmetic == "opencv"
     wk = torch.float32 if opencv else _work(images.dtype)
     out = torch.empty(b, n, 1, h, w, dtype=wk, device=images.device)
     if out.numel() == 0:
-        return (out, None, None) if reduce else out
+        return out
     # all frames of all stacks at once, chunk by chunk of rows (few Python calls, cache-sized temporaries)
     x = images.flatten(0, 1)
-    flat = out.flatten(0, 1)
-    step = max(2, _CHUNK_PIXELS // max(w * b * n, 1))
-    step -= step % 2  # even chunk starts: rows [r0, r1) give pyr_down rows [r0 / 2, (r1 + 1) // 2)
+    step = _chunk_rows(b, n, w)
     if not (torch.is_grad_enabled() and images.requires_grad):
-        # no autograd: reused buffers, and the mask and normalisation applied chunk by chunk while in cache
-        space = _Workspace(images.device, wk)
-        space64 = None
-        if opencv and images.shape[2] == 3 and wc != 0.0 and not _fused_add(images.device):
-            space64 = _Workspace(images.device, torch.float64)
-        tiny = torch.finfo(wk).tiny
-        g1 = base = None
-        if reduce and images.dtype == wk:
-            c = images.shape[2]
-            g1 = torch.empty(b * n, c, (h + 1) // 2, (w + 1) // 2, dtype=wk, device=images.device)
-            base = torch.empty(b, c, h, w, dtype=wk, device=images.device)
+        space, space64 = _spaces(images, wk, wc, opencv)
+        args = (wc, ws, we, sigma, gw, opencv)
         for r0 in range(0, h, step):
             r1 = min(h, r0 + step)
-            if g1 is not None:  # first: reads rows r0 - 2 .. r1, which the weights then find in cache
-                c0, c1 = r0 // 2, (r1 + 1) // 2
-                gc = g1.narrow(-2, c0, c1 - c0)
-                _down_rows_ws(x, c0, c1, gc, space)
-                gc.mul_(1.0 / 256.0)
-            xin = _rows(x, r0, r1)
-            if opencv and xin.dtype != wk:  # opencv_levels converts to float32 first
-                xin = space.get("in", xin.shape).copy_(xin)
-            _chunk_weight_into(xin, flat[:, :, r0:r1], space, space64, wc, ws, we, sigma, gw, opencv)
-            oc = out[..., r0:r1, :]
-            if mask is not None:
-                m = mask[..., r0:r1, :]
-                oc.masked_fill_(~(m.all(dim=2, keepdim=True) if m.shape[2] > 1 else m), 0.0)
-            tot = space.get("total", (b, 1, 1, r1 - r0, w))
-            torch.sum(oc, dim=1, keepdim=True, out=tot).clamp_min_(tiny)
-            oc.div_(tot)
-            if base is not None:  # sum_n w_n x_n while frames and weights are in cache
-                xi = xin[..., 1 : r1 - r0 + 1, :].unflatten(0, (b, n))
-                ac = base.narrow(-2, r0, r1 - r0)
-                torch.mul(xi[:, 0], oc[:, 0], out=ac)
-                for k in range(1, n):
-                    ac.addcmul_(xi[:, k], oc[:, k])
-        if reduce:
-            return out, (None if g1 is None else g1.unflatten(0, (b, n))), base
+            _normalised_rows(x, r0, r1, out[..., r0:r1, :], mask, space, space64, args)
         return out
+    flat = out.flatten(0, 1)
     for r0 in range(0, h, step):
         r1 = min(h, r0 + step)
         wt = _chunk_weight(_rows(x, r0, r1).to(wk), wc, ws, we, sigma, gw, opencv)
@@ -420,6 +427,82 @@ def _weights(
         out.masked_fill_(~m, 0.0)
     total = out.sum(dim=1, keepdim=True).clamp_min_(torch.finfo(wk).tiny)
     return out.div_(total) if not out.requires_grad else out / total
+
+
+#: rows of the previous chunk's weights that the lagged steps of :func:`_fuse_top` still read
+_LAG = 4
+
+
+def _fuse_top(
+    images: torch.Tensor,
+    mask: torch.Tensor | None,
+    wc: float,
+    ws: float,
+    we: float,
+    sigma: float,
+    gw,
+    arithmetic: str,
+):
+    """The blend's full-size level in ONE pass over the rows, without autograd: ``(G_1, P_1, L)`` with ``G_1``
+    ``(B, N, C, h_1, w_1)`` the frames' pyr_down, ``P_1`` ``(B, N, 1, h_1, w_1)`` the weights' pyr_down and ``L``
+    ``(B, C, H, W)`` the whole full-size Laplacian term ``sum_n w_n (x_n - pyr_up(G_1,n))`` (see
+    :func:`~torchhdr.fusion.pyramids._blend_ws`, which then only adds the coarser levels). The frames must be
+    in the work dtype.
+
+    Chunk by chunk of rows: ``G_1`` rows, the normalised weights, ``sum_n w_n x_n``; then, lagging by a few rows
+    (they need rows below the chunk), the ``P_1`` rows and the ``- sum_n w_n up(G_1,n)`` rows. The full-size
+    weights never exist: they live in a window of ``_LAG`` + chunk rows (two buffers used in turn), so nothing
+    full-size is written but ``L`` (on this memory-bound pass, writing and re-reading a full-size weight map
+    costs more than computing it)."""
+    b, n, c, h, w = images.shape
+    opencv = arithmetic == "opencv"
+    wk = images.dtype
+    dev = images.device
+    x = images.flatten(0, 1)
+    step = max(_chunk_rows(b, n, w), _LAG)
+    space, space64 = _spaces(images, wk, wc, opencv)
+    args = (wc, ws, we, sigma, gw, opencv)
+    h1, w1 = (h + 1) // 2, (w + 1) // 2
+    g1 = torch.empty(b * n, c, h1, w1, dtype=wk, device=dev)
+    g1s = g1.unflatten(0, (b, n))
+    p1 = torch.empty(b * n, 1, h1, w1, dtype=wk, device=dev)
+    lap = torch.empty(b, c, h, w, dtype=wk, device=dev)
+    wins = [torch.empty(b, n, 1, _LAG + step, w, dtype=wk, device=dev) for _ in range(2)]
+    pdone = ldone = s_prev = 0
+    for i, r0 in enumerate(range(0, h, step)):
+        r1 = min(h, r0 + step)
+        s = max(0, r0 - _LAG)  # the window holds the weights of rows [s, r1); s is even
+        win = wins[i % 2]
+        if r0 > 0:
+            win[..., : r0 - s, :].copy_(wins[1 - i % 2][..., s - s_prev : r0 - s_prev, :])
+        wv = win[..., : r1 - s, :]
+        c0, c1 = r0 // 2, (r1 + 1) // 2  # first G_1: reads rows r0 - 2 .. r1, which the weights then find in cache
+        gc = g1.narrow(-2, c0, c1 - c0)
+        _down_rows_ws(x, c0, c1, gc, space)
+        gc.mul_(_sc(1.0 / 256.0, wk))
+        oc = wv[..., r0 - s :, :]
+        xin = _normalised_rows(x, r0, r1, oc, mask, space, space64, args)
+        xi = xin[..., 1 : r1 - r0 + 1, :].unflatten(0, (b, n))  # sum_n w_n x_n while both are in cache
+        ac = lap.narrow(-2, r0, r1 - r0)
+        torch.mul(xi[:, 0], oc[:, 0], out=ac)
+        for k in range(1, n):
+            ac.addcmul_(xi[:, k], oc[:, k])
+        # P_1 rows whose 5 taps (rows 2j - 2 .. 2j + 2) are in the window: j < (r1 - 1) // 2 (all at the end);
+        # in window coordinates (rows from s) the row is j - s / 2 >= 1, so no false top border
+        pend = h1 if r1 == h else max(pdone, (r1 - 1) // 2)
+        if pend > pdone:
+            pc = p1.narrow(-2, pdone, pend - pdone)
+            _down_rows_ws(wv.flatten(0, 1), pdone - s // 2, pend - s // 2, pc, space)
+            pc.mul_(_sc(1.0 / 256.0, wk))
+            pdone = pend
+        # Laplacian rows [2a, 2e) need G_1 rows a - 1 .. e (computed: < c1) and weight rows >= 2a >= s
+        lend = h1 if r1 == h else c1 - 1
+        if lend > ldone:
+            frames = [(g1s[:, k], wv[:, k]) for k in range(n)]
+            _pyr._lap_term(lap, frames, ldone, lend, (h, w), space, offset=s)
+            ldone = lend
+        s_prev = s
+    return g1s, p1.unflatten(0, (b, n)), lap
 
 
 def mertens_weights(
@@ -551,12 +634,16 @@ def fuse_mertens(
         check_mask(mask, images.shape)
         check_same_device("images", images, "mask", mask)
         mask = mask.expand(b, n, mask.shape[2], h, w)
-    if torch.is_grad_enabled() and images.requires_grad:
-        weights, reduced, base = _weights(images, mask, wc, ws, we, sg, gw, arithmetic), None, None
-    else:  # the frames' first pyr_down and sum_n w_n x_n come with the weights (two passes less over the frames)
-        weights, reduced, base = _weights(images, mask, wc, ws, we, sg, gw, arithmetic, reduce=True)
-    out = _blend(images, weights, nl, reduced, base)
-    del weights, reduced, base
+    wk = torch.float32 if arithmetic == "opencv" else _work(images.dtype)
+    fast = not (torch.is_grad_enabled() and images.requires_grad)
+    if fast and nl > 1 and h * w > _pyr._BATCH_PIXELS and images.dtype == wk and b > 0:
+        # the full-size level in one pass with the weights (which are never stored whole), then the rest
+        g1, p1, lap = _fuse_top(images, mask, wc, ws, we, sg, gw, arithmetic)
+        out = _pyr._blend_ws(images, None, nl, _Workspace(images.device, wk), g1, lap, p1)
+        del g1, p1, lap
+    else:
+        out = _blend(images, _weights(images, mask, wc, ws, we, sg, gw, arithmetic), nl)
+    out = out.to(images.dtype)
     if clip:
         out = out.clamp_(0.0, 1.0) if not out.requires_grad else out.clamp(0.0, 1.0)
     return out

@@ -18,6 +18,7 @@ Laplacian level or blended pyramid is ever stored whole). With autograd it works
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -77,6 +78,14 @@ class _Workspace:
             buf = torch.empty(numel, dtype=self.dtype, device=self.device)
             self._bufs[name] = buf
         return buf[:numel].view(*shape)
+
+
+@functools.lru_cache(maxsize=256)
+def _sc(value: float, dtype: torch.dtype) -> torch.Tensor:
+    """``value`` as a 0-dim CPU tensor of ``dtype``, cached: ``x.mul_(t)`` with it is the same product as
+    ``x.mul_(value)`` without the per-call conversion of a Python scalar (measured ~1.3 us of a 2 us call; the
+    fast paths make hundreds of these calls per image). CPU 0-dim tensors are valid scalars on every device."""
+    return torch.tensor(value, dtype=dtype)
 
 
 def _buffer(ws: _Workspace | None, name: str, shape: Sequence[int], like: torch.Tensor) -> torch.Tensor:
@@ -196,7 +205,7 @@ def _down(
         c1 = min(mh, c0 + step)
         oc = out[..., c0:c1, :]
         _down_rows_ws(x, c0, c1, oc, ws)
-        oc.mul_(1.0 / 256.0)
+        oc.mul_(_sc(1.0 / 256.0, oc.dtype))
     return out
 
 
@@ -243,10 +252,10 @@ def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspac
     pl.copy_(pl_src)
     pr.copy_(pr_src)
     torch.add(le, ri, out=even).add_(mm, alpha=6.0)
-    torch.add(mm, ri, out=odd).mul_(4.0)
+    torch.add(mm, ri, out=odd).mul_(_sc(4.0, odd.dtype))
     torch.complex(even, odd, out=hz)  # interleave: one vectorised pass
     torch.add(up, down, out=oe).add_(mid, alpha=6.0)
-    torch.add(mid, down, out=oo).mul_(4.0)
+    torch.add(mid, down, out=oo).mul_(_sc(4.0, oo.dtype))
     return u
 
 
@@ -531,15 +540,8 @@ def laplacian_blend(
 _BATCH_PIXELS = 64 * 64
 
 
-def _blend(
-    images: torch.Tensor,
-    weights: torch.Tensor,
-    nl: int,
-    reduced: torch.Tensor | None = None,
-    base: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """laplacian_blend without checks. Without autograd: :func:`_blend_ws` (``reduced``, ``base``: the frames'
-    pyr_down and ``sum_n weights_n images_n`` if already computed, in the work dtype; ``base`` is overwritten).
+def _blend(images: torch.Tensor, weights: torch.Tensor, nl: int) -> torch.Tensor:
+    """laplacian_blend without checks. Without autograd: :func:`_blend_ws`.
     With autograd (whole levels, out of place): one blended pyramid, frames accumulated one by one (fine levels),
     then all frames at once for the coarse levels (small tensors)."""
     b, n, c, h, w = images.shape
@@ -547,7 +549,7 @@ def _blend(
     if b == 0:
         return images.new_zeros(0, c, h, w)
     if not (torch.is_grad_enabled() and (images.requires_grad or weights.requires_grad)):
-        return _blend_ws(images, weights, nl, _Workspace(images.device, wk), reduced, base).to(dt)
+        return _blend_ws(images, weights, nl, _Workspace(images.device, wk)).to(dt)
     sizes = _sizes(h, w, nl)
     split = next((i for i, (hh, ww) in enumerate(sizes) if hh * ww <= _BATCH_PIXELS), nl - 1)
     acc: list[torch.Tensor] = []
@@ -609,6 +611,7 @@ def _blend_ws(
     ws: _Workspace,
     reduced: torch.Tensor | None = None,
     base: torch.Tensor | None = None,
+    reduced_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """laplacian_blend without autograd, level by level from coarse to fine, result ``(B, C, H, W)`` in the work
     dtype. Reduce every frame and weight map once (``G_1``, all frames kept), blend the coarser levels
@@ -617,7 +620,10 @@ def _blend_ws(
     frame is added, so each full-size image, weight map and the result are streamed once in that pass (the
     Laplacian levels and the blended pyramid are never written whole). ``reduced``: ``G_1`` ``(B, N, C, h_1, w_1)``
     if already computed; ``base``: ``sum_n P_0,n G_0,n`` ``(B, C, H, W)`` if already computed (overwritten with the
-    result; the pass then reads no frame: ``out = base + up(R_1) - sum_n up(G_1,n) P_0,n``). Levels of at most
+    result; the pass then reads no frame: ``out = base + up(R_1) - sum_n up(G_1,n) P_0,n``). With
+    ``reduced_weights`` (``P_1`` ``(B, N, 1 or C, h_1, w_1)``, given together with ``reduced`` and ``base``):
+    ``base`` already holds the whole full-size term ``sum_n P_0,n (G_0,n - up(G_1,n))`` (computed by the caller
+    while its rows were in cache, see :func:`_lap_term`), and the pass only adds ``up(R_1)``. Levels of at most
     64 x 64 pixels: :func:`_blend_small`."""
     b, n, c, h, w = images.shape
     wk = ws.dtype
@@ -626,21 +632,26 @@ def _blend_ws(
         return out if base is None else base.copy_(out)
     h1, w1 = (h + 1) // 2, (w + 1) // 2
     g1 = torch.empty(b, n, c, h1, w1, dtype=wk, device=images.device) if reduced is None else reduced
-    p1 = torch.empty(b, n, weights.shape[2], h1, w1, dtype=wk, device=images.device)
+    done = reduced_weights is not None
+    if done:
+        p1 = reduced_weights
+    else:
+        p1 = torch.empty(b, n, weights.shape[2], h1, w1, dtype=wk, device=images.device)
     for k in range(n):
         if reduced is None:
             _down(images[:, k].to(wk), ws, out=g1[:, k])
-        _down(weights[:, k].to(wk), ws, out=p1[:, k])
+        if not done:
+            _down(weights[:, k].to(wk), ws, out=p1[:, k])
     r1 = _blend_ws(g1, p1, nl - 1, ws)
     out = torch.empty(b, c, h, w, dtype=wk, device=images.device) if base is None else base
-    frames = [(g1[:, k], images[:, k], weights[:, k]) for k in range(n)]
+    frames = [] if done else [(g1[:, k], images[:, k], weights[:, k]) for k in range(n)]
     step = _up_step(g1[:, 0])
     for a in range(0, h1, step):
         e = min(h1, a + step)
         r0, rows = 2 * a, min(2 * e, h) - 2 * a
         oc = out.narrow(-2, r0, rows)
         if base is None:
-            torch.mul(_up_rows(r1, a, e, (h, w), ws), 1.0 / 64.0, out=oc)
+            torch.mul(_up_rows(r1, a, e, (h, w), ws), _sc(1.0 / 64.0, wk), out=oc)
         else:
             oc.add_(_up_rows(r1, a, e, (h, w), ws), alpha=1.0 / 64.0)
         for g1k, xk, pk in frames:
@@ -651,3 +662,27 @@ def _blend_ws(
             else:
                 oc.addcmul_(up, pk.narrow(-2, r0, rows), value=-1.0 / 64.0)
     return out
+
+
+def _lap_term(
+    acc: torch.Tensor,
+    frames: Sequence[tuple[torch.Tensor, torch.Tensor]],
+    a: int,
+    e: int,
+    size: Sequence[int],
+    ws: _Workspace,
+    offset: int = 0,
+) -> None:
+    """``acc[rows] -= sum_n up(G_1,n)[rows] P_0,n[rows] / 64`` for the full-size rows ``[2a, min(2e, H))``:
+    ``frames`` pairs ``(G_1,n (B, C, h_1, w_1), P_0,n)``, ``P_0,n`` ``(B, 1 or C, rows, W)`` holding the rows from
+    ``offset`` on (the weights' window in :func:`~torchhdr.fusion.mertens._fuse_top`); reads ``G_1`` rows
+    ``a - 1 .. e``. With
+    ``acc = sum_n P_0,n G_0,n`` this completes the blend's full-size Laplacian term (see :func:`_blend_ws`)."""
+    step = _up_step(frames[0][0])
+    h = size[0]
+    for a0 in range(a, e, step):
+        e0 = min(e, a0 + step)
+        r0, rows = 2 * a0, min(2 * e0, h) - 2 * a0
+        oc = acc.narrow(-2, r0, rows)
+        for g1k, pk in frames:
+            oc.addcmul_(_up_rows(g1k, a0, e0, size, ws), pk.narrow(-2, r0 - offset, rows), value=-1.0 / 64.0)

@@ -32,7 +32,8 @@ shared machine hits all of them alike instead of biasing their ratio:
 * ``fuse_mertens``: torchhdr ``fuse_mertens`` with the ``opencv`` preset (configs/ops/fusion/opencv.yaml) vs OpenCV
   ``createMergeMertens().process`` (its defaults: contrast 1, saturation 1, exposure 0) on the same 8-bit frames;
   colour-hdri has no exposure fusion. The row also reports each library's peak extra memory (RSS sampled every
-  millisecond during one extra call, above the RSS before it).
+  millisecond during one extra call, above the RSS before it). ``fuse_mertens_u8``: the same, with torchhdr given
+  the frames as uint8 codes ``(B, N, 3, H, W)`` (the bytes OpenCV is given, planar instead of interleaved BGR).
 * ``patchmatch``: torchhdr ``patchmatch_search`` (7x7 patches, exact SSD, 2 iterations, seeded) from a crop of the
   middle frame (at most 512x512) to the same frame shifted by ``PM_SHIFT``; reported as seconds per PatchMatch
   iteration per megapixel (absolute: OpenCV and colour-hdri have no PatchMatch), quality = fraction of pixels at the
@@ -125,7 +126,7 @@ SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
 ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf", "align_mtb", "align_row_column",
-           "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
+           "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "fuse_mertens_u8", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -264,8 +265,8 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
     nothing = lambda: None  # noqa: E731
     if op in ("align_mtb", "align_row_column", "align_mtb_u8", "align_row_column_u8"):
         return _align_calls(op, s)
-    if op == "fuse_mertens":
-        return _fusion_calls(s)
+    if op in ("fuse_mertens", "fuse_mertens_u8"):
+        return _fusion_calls(s, codes=op.endswith("_u8"))
     if op == "tonemap_drago":
         return _drago_calls(s)
     if op == "patchmatch":
@@ -450,8 +451,9 @@ def _align_calls(op: str, s: Scene) -> dict[str, Any]:
     return calls
 
 
-def _fusion_calls(s: Scene) -> dict[str, Any]:
-    """fuse_mertens: torchhdr with the ``opencv`` preset vs cv2.MergeMertens (defaults) on the same 8-bit frames."""
+def _fusion_calls(s: Scene, codes: bool = False) -> dict[str, Any]:
+    """fuse_mertens: torchhdr with the ``opencv`` preset vs cv2.MergeMertens (defaults) on the same 8-bit frames;
+    ``codes``: torchhdr given them as uint8 codes (the bytes cv2 gets) instead of the float32 stack."""
     import yaml
 
     nothing = lambda: None  # noqa: E731
@@ -462,9 +464,11 @@ def _fusion_calls(s: Scene) -> dict[str, Any]:
     except Exception as exc:
         calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
     else:
+        frames = s.t_images.mul(255.0).round_().to(torch.uint8) if codes else s.t_images  # exact: 8-bit stack
+
         def t_fuse(_):
             with torch.inference_mode():
-                return fn(s.t_images, **preset)
+                return fn(frames, **preset)
 
         calls["torchhdr"] = (nothing, t_fuse)
     if cv2 is None:
@@ -782,7 +786,7 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
         return "ratio_opencv", 1.0  # issue 4
     if op in ("align_row_column", "align_row_column_u8") and size == "4000x3000":
         return "ratio_opencv", 0.2  # issue 4 (vs cv2.AlignMTB)
-    if op == "fuse_mertens":
+    if op in ("fuse_mertens", "fuse_mertens_u8"):
         return "ratio_opencv", 0.8  # issue 5, at 1024x768 and 4000x3000 (N = 3)
     if op == "deghost_sen2012":
         return "ms", 120_000.0  # issue 7: 3 exposures at 1 MP end to end in <= 120 s (crop: DEGHOST_MAX_SIDE)
@@ -804,6 +808,7 @@ NOTES = {
     "align_mtb_u8": "align_mtb on uint8 codes (the bytes cv2 gets) vs cv2.AlignMTB grey + calculateShift",
     "align_row_column_u8": "align_row_column on uint8 codes (the bytes cv2 gets) vs cv2.AlignMTB grey + calculateShift",
     "fuse_mertens": "fuse_mertens preset opencv vs cv2.MergeMertens defaults; peak extra memory in the JSON",
+    "fuse_mertens_u8": "fuse_mertens on uint8 codes (the bytes cv2 gets), preset opencv vs cv2.MergeMertens",
     "deghost_flow": f"flow_to_reference (deghost_flow.yaml args) + merge_flow, stack 0 cropped to <= "
                     f"{DEGHOST_MAX_SIDE}px (no baseline has a deghosting merge)",
     "deghost_sen2012": f"deghost_sen2012 defaults, 3 exposures, stack 0 cropped to <= {DEGHOST_MAX_SIDE}px (1.05 MP at "
@@ -941,7 +946,7 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
             continue
         out = outs.pop(lib)
         try:
-            if op_kind == "fuse_mertens":  # issue 5 has a memory target: one extra, untimed call
+            if op_kind.startswith("fuse_mertens"):  # issue 5 has a memory target: one extra, untimed call
                 del out
                 setup, call = c
                 res["peak_extra_mb"] = peak_extra_mb(setup, call)

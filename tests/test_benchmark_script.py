@@ -102,7 +102,7 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
     sizes = data["args"]["sizes"]
     expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf",
                                       "align_mtb", "align_row_column", "align_mtb_u8", "align_row_column_u8",
-                                      "fuse_mertens", "patchmatch", "deghost_flow",
+                                      "fuse_mertens", "fuse_mertens_u8", "patchmatch", "deghost_flow",
                                       "deghost_sen2012") for size in sizes}
     expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
                                                             data["args"]["batch_size"])}
@@ -133,10 +133,10 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
                 continue
             if r["op"] == "tonemap_drago" and lib == "torchhdr":  # same algorithm as cv2 (preset drago_opencv)
                 assert abs(res["quality"]["output_mean"] - r["opencv"]["quality"]["output_mean"]) < 1e-4
-            if r["op"] == "fuse_mertens" and lib == "colour_hdri":  # colour-hdri has no exposure fusion
+            if r["op"].startswith("fuse_mertens") and lib == "colour_hdri":  # colour-hdri has no exposure fusion
                 assert res["ms"] is None and "no exposure fusion" in res["error"]
                 continue
-            if r["op"] == "fuse_mertens":  # memory measured; the same image as cv2.MergeMertens (preset opencv)
+            if r["op"].startswith("fuse_mertens"):  # memory measured; the same image as cv2.MergeMertens (opencv)
                 assert res["peak_extra_mb"] is not None and res["peak_extra_mb"] >= 0
                 assert abs(res["quality"]["output_mean"] - r["opencv"]["quality"]["output_mean"]) < 1e-4
             assert res.get("error") is None, (r["op"], lib, res.get("error"))

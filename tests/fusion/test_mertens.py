@@ -212,8 +212,10 @@ def test_inputs_not_modified(stack):
 
 def test_bad_inputs_raise_typed_errors(stack):
     x = stack.images
-    with pytest.raises(DTypeError, match="floating-point"):
-        fuse_mertens((x * 255).to(torch.uint8))
+    with pytest.raises(DTypeError, match="uint8"):
+        fuse_mertens((x * 255).to(torch.int16))
+    with pytest.raises(DTypeError, match="uint8"):
+        mertens_weights((x * 255).to(torch.int32))
     with pytest.raises(ShapeError, match=r"\(B, N, C, H, W\)"):
         fuse_mertens(x[0])
     with pytest.raises(ShapeError, match="C = 1"):
@@ -241,6 +243,60 @@ def test_bad_inputs_raise_typed_errors(stack):
             fuse_mertens(x, torch.ones(1, 3, 1, 48, 64, dtype=torch.bool, device="cuda"))
 
 
+# ---------------------------------------------------------------------------------------------- the one-pass path
+
+PAPER_EXPS = {"contrast": 2.0, "saturation": 0.5, "exposedness": 1.0, "grey": "mean"}
+
+
+@pytest.mark.parametrize("kw", [{}, OPENCV, PAPER_EXPS], ids=["paper", "opencv", "exps"])
+@pytest.mark.parametrize("chunk,h,w", [(None, 97, 61), (1, 70, 133), (700, 133, 70), (None, 200, 330)])
+def test_one_pass_top_level_equals_the_autograd_path(monkeypatch, kw, chunk, h, w, device):
+    """Without autograd the full-size level (weights, both first reductions and the whole Laplacian term) is one
+    pass over chunks of rows, the weights living in a window of rows that is never stored whole; any chunk size,
+    odd or even size, masks and batches give the autograd path's result (a 2-row chunk makes every lagged step
+    cross a chunk boundary)."""
+    from torchhdr.fusion import mertens as mod
+
+    if chunk is not None:
+        monkeypatch.setattr(mod, "_CHUNK_PIXELS", chunk)
+    g = torch.Generator().manual_seed(h + w)
+    x = ((torch.rand(2, 3, 3, h, w, generator=g) * 255).round() / 255).to(device)
+    mask = (torch.rand(2, 3, 1, h, w, generator=g) > 0.2).to(device)
+    for m in (None, mask):
+        fast = fuse_mertens(x, m, **kw)
+        slow = fuse_mertens(x.clone().requires_grad_(True), m, **kw).detach()
+        assert float((fast - slow).abs().max()) <= 1e-6
+        x64 = x.double()
+        fast64 = fuse_mertens(x64, m, **kw)
+        slow64 = fuse_mertens(x64.clone().requires_grad_(True), m, **kw).detach()
+        assert fast64.dtype == torch.float64  # (the opencv arithmetic computes in float32)
+        assert float((fast64 - slow64).abs().max()) <= (1e-6 if kw is OPENCV else 1e-12)
+
+
+@pytest.mark.parametrize("kw", [{}, OPENCV, PAPER_EXPS], ids=["paper", "opencv", "exps"])
+@pytest.mark.parametrize("h,w", [(97, 61), (9, 900), (5, 7), (200, 330)])
+def test_uint8_codes_equal_their_float_frames(kw, h, w, device):
+    """8-bit frames z (what cv2.MergeMertens is given) are taken as they are: the result is bit-identical to
+    fusing the float32 frames they stand for (z / 255; for the opencv arithmetic OpenCV's levels
+    z * float32(1/255)), on the one-pass path (converted chunk by chunk, never whole) and on small images."""
+    from torchhdr.fusion.mertens import _f32
+
+    g = torch.Generator().manual_seed(h * w)
+    z = torch.randint(0, 256, (2, 3, 3, h, w), generator=g, dtype=torch.uint8).to(device)
+    z[:, :, :, : h // 2, : w // 3] = z[:, :1, :1, : h // 2, : w // 3]  # flat grey regions (zero measures)
+    mask = (torch.rand(2, 3, 1, h, w, generator=g) > 0.2).to(device)
+    x = z.float() * _f32(1.0 / 255.0) if kw is OPENCV else z.float() / 255.0
+    for m in (None, mask):
+        out = fuse_mertens(z, m, **kw)
+        assert out.dtype == torch.float32 and out.shape == (2, 3, h, w)
+        assert torch.equal(out, fuse_mertens(x, m, **kw))
+        assert torch.equal(mertens_weights(z, m, **{k: v for k, v in kw.items() if k not in ("levels", "clip")}),
+                           mertens_weights(x, m, **{k: v for k, v in kw.items() if k not in ("levels", "clip")}))
+    # and the z / 255 frames of the default float convention differ from OpenCV's levels by float32 rounding only
+    if kw is OPENCV:
+        assert float((fuse_mertens(z / 255.0, **kw) - fuse_mertens(z, **kw)).abs().max()) <= 1e-6
+
+
 # ---------------------------------------------------------------------------------------------- OpenCV parity
 
 
@@ -249,10 +305,12 @@ def _scenes() -> list[pathlib.Path]:
     return fusion + [DATA / "stacks" / "memorial"]
 
 
+@pytest.mark.parametrize("codes", [False, True], ids=["float", "uint8"])
 @pytest.mark.parametrize("scene", _scenes(), ids=lambda p: p.name)
-def test_opencv_preset_matches_cv2_merge_mertens_on_real_data(scene, device):
-    """Full-size frames (1080x720 JPEG x 3; memorial 512x768 PNG x 16): within OpenCV's own test tolerance
-    3/255. Measured max |difference|: ~2e-4/255 on every scene (the weights replay OpenCV's float32 order)."""
+def test_opencv_preset_matches_cv2_merge_mertens_on_real_data(scene, codes, device):
+    """Full-size frames (1080x720 JPEG x 3; memorial 512x768 PNG x 16), as float32 z / 255 or as the uint8
+    codes cv2 is given: within OpenCV's own test tolerance 3/255. Measured max |difference|: ~2e-4/255 on every
+    scene (the weights replay OpenCV's float32 order)."""
     cv2 = pytest.importorskip("cv2")
     if not scene.is_dir():
         pytest.skip(f"real test data missing: {scene}")
@@ -260,7 +318,7 @@ def test_opencv_preset_matches_cv2_merge_mertens_on_real_data(scene, device):
     bgr = [cv2.imread(str(f)) for f in files]
     ref = cv2.createMergeMertens().process(bgr)  # float32 BGR (H, W, 3)
     x = torch.from_numpy(np.stack([b[..., ::-1] for b in bgr]).copy()).permute(0, 3, 1, 2)[None]
-    x = x.to(device, torch.float32) / 255.0
+    x = x.to(device) if codes else x.to(device, torch.float32) / 255.0
     with torch.inference_mode():
         out = FuseMertens(**OPENCV)(x)
     ours = out[0].permute(1, 2, 0).cpu().numpy()[..., ::-1]

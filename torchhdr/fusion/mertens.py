@@ -31,10 +31,10 @@ import torch
 from ..color.luminance import LUMINANCE_WEIGHTS
 from ..core.checks import (
     check_choice,
+    check_frames,
     check_mask,
     check_positive,
     check_same_device,
-    check_stack,
 )
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
@@ -120,9 +120,18 @@ def opencv_levels(images: torch.Tensor) -> torch.Tensor:
     return q.mul_(_f32(1.0 / 255.0))
 
 
-#: pixels per chunk of rows (all frames together) in the weight computation: chunks stay in cache (~35 ops run
-#: on each); measured at 1024x768, N = 3
-_CHUNK_PIXELS = 1 << 16
+#: pixels per chunk of rows (all frames together) in the weight pass, per CPU thread
+#: (:func:`~torchhdr.fusion.pyramids._chunk_scale`): the chunk stays in cache while ~35 ops run on it and the
+#: blend's first level is computed from it; measured best at 1024x768, N = 3, 1 and 2 threads (2^16: ~8% slower)
+_CHUNK_PIXELS = 1 << 17
+
+
+def _from_codes(codes: torch.Tensor, arithmetic: str) -> torch.Tensor:
+    """float32 frames of uint8 codes ``z = 255 x``: ``z / 255``, or for ``opencv`` OpenCV's levels
+    ``z * float32(1 / 255)`` (:func:`opencv_levels` leaves them unchanged)."""
+    if arithmetic == "opencv":
+        return codes * _sc(_f32(1.0 / 255.0), torch.float32)
+    return codes / _sc(255.0, torch.float32)
 
 
 def _rows(x: torch.Tensor, r0: int, r1: int) -> torch.Tensor:
@@ -275,25 +284,34 @@ def _chunk_weight_into(
     sigma: float,
     gw: tuple[float, float, float],
     opencv: bool,
+    levels: bool = True,
 ) -> None:
     """:func:`_chunk_weight` without autograd: ``W + eps`` of the chunk written into ``out`` ``(F, 1, R, W)``,
     every temporary a view of a reused workspace buffer (no allocation, the chunk stays in cache). Same operations
     in the same order, so bit-identical; the opencv grey uses two fused float32 ``add(alpha=)`` where
-    :func:`_fused_add` holds (``space64`` is None), else the float64 route."""
+    :func:`_fused_add` holds (``space64`` is None), else the float64 route. ``levels=False``: ``xh`` is a
+    cache-sized buffer that already holds the frames in the work dtype (for ``opencv`` OpenCV's 8-bit levels, on
+    which :func:`opencv_levels` is an identity), read in place."""
     f, c, rr, w = xh.shape
     v = _chunk_views(f, c, rr, w, space, space64)
     src, xi = v["src"], v["xi"]
-    if opencv:  # 8-bit levels (the source chunk is read once; everything after runs in cache)
+    rgb, rgb_i = v.get("rgb"), v.get("rgb_i")
+    if opencv and levels:  # 8-bit levels (the source chunk is read once; everything after runs in cache)
         torch.mul(xh, _sc(255.0, src.dtype), out=src).round_().mul_(_sc(_f32(1.0 / 255.0), src.dtype))
-    else:
+    elif levels:
         src.copy_(xh)
+    else:  # xh is already a cache-sized buffer of the caller's: read it in place
+        src, xi = xh, xh[..., 1:-1, :]
+        if c == 3:
+            rgb = (src[:, 0:1], src[:, 1:2], src[:, 2:3])
+            rgb_i = (xi[:, 0:1], xi[:, 1:2], xi[:, 2:3])
     have = False
     if wc != 0.0:
         gi = v["gi"]
         if c == 1:
             gi.copy_(src)
         else:
-            red, green, blue = v["rgb"]
+            red, green, blue = rgb
             if opencv and space64 is None:  # fma(R, w_R, fma(B, w_B, G w_G)) in two fused float32 calls
                 torch.mul(green, _sc(_f32(gw[1]), gi.dtype), out=gi)
                 gi.add_(blue, alpha=_f32(gw[2])).add_(red, alpha=_f32(gw[0]))
@@ -318,7 +336,7 @@ def _chunk_weight_into(
     if ws != 0.0 and c == 3:
         sat, mean = v["sat"], v["mean"]
         if opencv:
-            red, green, blue = v["rgb_i"]
+            red, green, blue = rgb_i
             d = v["dev"]
             torch.add(blue, green, out=mean).add_(red).mul_(_sc(_f32(1.0 / 3.0), mean.dtype))
             torch.sub(blue, mean, out=sat)
@@ -356,28 +374,29 @@ def _normalised_rows(
     space: _Workspace,
     space64: _Workspace | None,
     args: tuple,
+    levels: bool = True,
 ) -> torch.Tensor:
-    """Weights of rows ``[r0, r1)`` of the frames ``x`` ``(B * N, C, H, W)``, masked and normalised over the N
-    frames, into ``dst`` ``(B, N, 1, r1 - r0, W)`` (no autograd; reused buffers). Returns the rows read,
-    ``(B * N, C, r1 - r0 + 2, W)`` (one halo row each side, in the work dtype), for the caller to use while in
-    cache."""
+    """Weights of rows ``[r0, r1)`` of the frames ``x`` ``(B * N, C, H', W)``, masked (``mask``: those rows,
+    ``(B, N, 1 or C, r1 - r0, W)``, or None) and normalised over the N frames, into ``dst``
+    ``(B, N, 1, r1 - r0, W)`` (no autograd; reused buffers; reflect-101 beyond the rows of ``x``). Returns the rows
+    read, ``(B * N, C, r1 - r0 + 2, W)`` (one halo row each side, in the work dtype), for the caller to use while
+    in cache. ``levels``: see :func:`_chunk_weight_into`."""
     wc, ws, we, sigma, gw, opencv = args
     xin = _rows(x, r0, r1)
     if opencv and xin.dtype != space.dtype:  # opencv_levels converts to float32 first
         xin = space.get("in", xin.shape).copy_(xin)
-    _chunk_weight_into(xin, dst.flatten(0, 1), space, space64, wc, ws, we, sigma, gw, opencv)
+    _chunk_weight_into(xin, dst.flatten(0, 1), space, space64, wc, ws, we, sigma, gw, opencv, levels)
     if mask is not None:
-        m = mask[..., r0:r1, :]
-        dst.masked_fill_(~(m.all(dim=2, keepdim=True) if m.shape[2] > 1 else m), 0.0)
+        dst.masked_fill_(~(mask.all(dim=2, keepdim=True) if mask.shape[2] > 1 else mask), 0.0)
     tot = space.get("total", (dst.shape[0], 1, 1, r1 - r0, dst.shape[-1]))
     torch.sum(dst, dim=1, keepdim=True, out=tot).clamp_min_(_sc(torch.finfo(space.dtype).tiny, space.dtype))
     dst.div_(tot)
     return xin
 
 
-def _chunk_rows(b: int, n: int, w: int) -> int:
+def _chunk_rows(b: int, n: int, w: int, device: torch.device) -> int:
     """Rows per chunk of the weight pass (even: rows ``[r0, r1)`` give pyr_down rows ``[r0 / 2, (r1 + 1) // 2)``)."""
-    step = max(2, _CHUNK_PIXELS // max(w * b * n, 1))
+    step = max(2, _CHUNK_PIXELS * _pyr._chunk_scale(device) // max(w * b * n, 1))
     return step - step % 2
 
 
@@ -409,13 +428,14 @@ def _weights(
         return out
     # all frames of all stacks at once, chunk by chunk of rows (few Python calls, cache-sized temporaries)
     x = images.flatten(0, 1)
-    step = _chunk_rows(b, n, w)
+    step = _chunk_rows(b, n, w, images.device)
     if not (torch.is_grad_enabled() and images.requires_grad):
         space, space64 = _spaces(images, wk, wc, opencv)
         args = (wc, ws, we, sigma, gw, opencv)
         for r0 in range(0, h, step):
             r1 = min(h, r0 + step)
-            _normalised_rows(x, r0, r1, out[..., r0:r1, :], mask, space, space64, args)
+            m = None if mask is None else mask[..., r0:r1, :]
+            _normalised_rows(x, r0, r1, out[..., r0:r1, :], m, space, space64, args)
         return out
     flat = out.flatten(0, 1)
     for r0 in range(0, h, step):
@@ -446,8 +466,11 @@ def _fuse_top(
     """The blend's full-size level in ONE pass over the rows, without autograd: ``(G_1, P_1, L)`` with ``G_1``
     ``(B, N, C, h_1, w_1)`` the frames' pyr_down, ``P_1`` ``(B, N, 1, h_1, w_1)`` the weights' pyr_down and ``L``
     ``(B, C, H, W)`` the whole full-size Laplacian term ``sum_n w_n (x_n - pyr_up(G_1,n))`` (see
-    :func:`~torchhdr.fusion.pyramids._blend_ws`, which then only adds the coarser levels). The frames must be
-    in the work dtype.
+    :func:`~torchhdr.fusion.pyramids._blend_ws`, which then only adds the coarser levels). The frames are float32
+    (float64 for the default arithmetic: the work dtype), or uint8 codes ``z = 255 x``: each chunk's rows (plus
+    two each side) are converted once into a cache-sized float buffer (``z / 255``; for ``opencv`` OpenCV's
+    levels ``z * float32(1 / 255)``, which its float conversion then leaves alone) that the reduction, the
+    weights and the blend all read, so the stack is read as bytes and never checked or copied whole.
 
     Chunk by chunk of rows: ``G_1`` rows, the normalised weights, ``sum_n w_n x_n``; then, lagging by a few rows
     (they need rows below the chunk), the ``P_1`` rows and the ``- sum_n w_n up(G_1,n)`` rows. The full-size
@@ -456,11 +479,13 @@ def _fuse_top(
     costs more than computing it)."""
     b, n, c, h, w = images.shape
     opencv = arithmetic == "opencv"
-    wk = images.dtype
+    codes = images.dtype == torch.uint8
+    wk = torch.float32 if codes else images.dtype
     dev = images.device
     x = images.flatten(0, 1)
-    step = max(_chunk_rows(b, n, w), _LAG)
+    step = max(_chunk_rows(b, n, w, dev), _LAG)
     space, space64 = _spaces(images, wk, wc, opencv)
+    scale = _sc(_f32(1.0 / 255.0), wk) if opencv else _sc(255.0, wk)
     args = (wc, ws, we, sigma, gw, opencv)
     h1, w1 = (h + 1) // 2, (w + 1) // 2
     g1 = torch.empty(b * n, c, h1, w1, dtype=wk, device=dev)
@@ -476,12 +501,20 @@ def _fuse_top(
         if r0 > 0:
             win[..., : r0 - s, :].copy_(wins[1 - i % 2][..., s - s_prev : r0 - s_prev, :])
         wv = win[..., : r1 - s, :]
+        if codes:  # float rows [f0, f1) = [r0 - 2, r1 + 2) within the image; f0 is even
+            f0, f1 = max(0, r0 - 2), min(h, r1 + 2)
+            xf = space.get("frames", (b * n, c, f1 - f0, w))
+            xf.copy_(x[..., f0:f1, :])  # one conversion pass (a mixed-dtype mul would convert into a temporary)
+            xf.mul_(scale) if opencv else xf.div_(scale)
+        else:
+            f0, xf = 0, x
         c0, c1 = r0 // 2, (r1 + 1) // 2  # first G_1: reads rows r0 - 2 .. r1, which the weights then find in cache
         gc = g1.narrow(-2, c0, c1 - c0)
-        _down_rows_ws(x, c0, c1, gc, space)
+        _down_rows_ws(xf, c0 - f0 // 2, c1 - f0 // 2, gc, space)
         gc.mul_(_sc(1.0 / 256.0, wk))
         oc = wv[..., r0 - s :, :]
-        xin = _normalised_rows(x, r0, r1, oc, mask, space, space64, args)
+        m = None if mask is None else mask[..., r0:r1, :]
+        xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels=not codes)
         xi = xin[..., 1 : r1 - r0 + 1, :].unflatten(0, (b, n))  # sum_n w_n x_n while both are in cache
         ac = lap.narrow(-2, r0, r1 - r0)
         torch.mul(xi[:, 0], oc[:, 0], out=ac)
@@ -560,13 +593,15 @@ def mertens_weights(
         >>> w.shape, bool(torch.allclose(w.sum(dim=1), torch.ones(2, 1, 16, 16)))
         (torch.Size([2, 3, 1, 16, 16]), True)
     """
-    check_stack(images)
+    check_frames(images)
     _check_channels(images)
     wc, ws, we, sg, gw = _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
     if mask is not None:
         check_mask(mask, images.shape)
         check_same_device("images", images, "mask", mask)
         mask = mask.expand(*images.shape[:2], mask.shape[2], *images.shape[3:])
+    if images.dtype == torch.uint8:
+        images = _from_codes(images, arithmetic)
     return _weights(images, mask, wc, ws, we, sg, gw, arithmetic)
 
 
@@ -621,7 +656,7 @@ def fuse_mertens(
         >>> torch.allclose(fuse_mertens(x), x[:, 0], atol=1e-5)
         True
     """
-    check_stack(images)
+    check_frames(images)
     _check_channels(images)
     wc, ws, we, sg, gw = _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
     b, n, _, h, w = images.shape
@@ -634,16 +669,19 @@ def fuse_mertens(
         check_mask(mask, images.shape)
         check_same_device("images", images, "mask", mask)
         mask = mask.expand(b, n, mask.shape[2], h, w)
-    wk = torch.float32 if arithmetic == "opencv" else _work(images.dtype)
+    codes = images.dtype == torch.uint8
+    wk = torch.float32 if arithmetic == "opencv" or codes else _work(images.dtype)
     fast = not (torch.is_grad_enabled() and images.requires_grad)
-    if fast and nl > 1 and h * w > _pyr._BATCH_PIXELS and images.dtype == wk and b > 0:
+    if fast and nl > 1 and h * w > _pyr._BATCH_PIXELS and (codes or images.dtype == wk) and b > 0:
         # the full-size level in one pass with the weights (which are never stored whole), then the rest
         g1, p1, lap = _fuse_top(images, mask, wc, ws, we, sg, gw, arithmetic)
         out = _pyr._blend_ws(images, None, nl, _Workspace(images.device, wk), g1, lap, p1)
         del g1, p1, lap
     else:
+        if codes:
+            images = _from_codes(images, arithmetic)
         out = _blend(images, _weights(images, mask, wc, ws, we, sg, gw, arithmetic), nl)
-    out = out.to(images.dtype)
+    out = out.to(wk if codes else images.dtype)
     if clip:
         out = out.clamp_(0.0, 1.0) if not out.requires_grad else out.clamp(0.0, 1.0)
     return out

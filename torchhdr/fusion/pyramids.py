@@ -115,9 +115,18 @@ def _reflect_list(n: int, idx: Sequence[int]) -> list[int]:
 _TAPS = (1.0, 4.0, 6.0, 4.0, 1.0)
 
 
-#: elements per chunk of rows in the workspace (no-autograd) path: the chunk's temporaries stay in cache (measured
-#: ~2x faster elementwise ops than on whole 1024x768 RGB levels)
+#: elements per chunk of rows in the workspace (no-autograd) path, per CPU thread (see :func:`_chunk_scale`): the
+#: chunk's temporaries stay in each core's cache (measured ~2x faster elementwise ops than on whole 1024x768 RGB
+#: levels; 2^17 per thread measured best on a 2-core Xeon with 2 MB of L2 per core, at 1 and 2 threads)
 _CHUNK_ELEMS = 1 << 17
+
+
+def _chunk_scale(device: torch.device) -> int:
+    """How many times the per-thread chunk sizes a chunk holds: on CPU the intra-op threads (each op splits its
+    chunk between them, so each thread's share stays the size that fits its core's cache; measured at 2 threads:
+    fuse_mertens 1024x768 ~25% faster than with one thread's chunk); elsewhere 16 (a GPU wants large launches;
+    chunks only bound the temporaries there)."""
+    return max(1, torch.get_num_threads()) if device.type == "cpu" else 16
 
 
 def _down_rows(x: torch.Tensor, c0: int, c1: int, v: torch.Tensor, out: torch.Tensor, fast: bool) -> None:
@@ -200,7 +209,7 @@ def _down(
     if ws is None:
         _down_rows(x, 0, mh, x.new_empty(*lead, mh, w + 4), out, False)
         return out.mul_(1.0 / 256.0)
-    step = max(1, _CHUNK_ELEMS // max(1, math.prod(lead) * (w + 5)))
+    step = max(1, _CHUNK_ELEMS * _chunk_scale(x.device) // max(1, math.prod(lead) * (w + 5)))
     for c0 in range(0, mh, step):
         c1 = min(mh, c0 + step)
         oc = out[..., c0:c1, :]
@@ -212,7 +221,7 @@ def _down(
 def _up_step(x: torch.Tensor) -> int:
     """Input rows per chunk of :func:`_up_rows` (the chunk's temporaries stay in cache)."""
     *lead, _, w = x.shape
-    return max(1, _CHUNK_ELEMS // max(1, math.prod(lead) * 4 * (w + 1)))
+    return max(1, _CHUNK_ELEMS * _chunk_scale(x.device) // max(1, math.prod(lead) * 4 * (w + 1)))
 
 
 def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspace, name: str = "u") -> torch.Tensor:

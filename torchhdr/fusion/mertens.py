@@ -237,7 +237,7 @@ def _sqrt_(x: torch.Tensor, space: _Workspace) -> torch.Tensor:
     again after: ``sqrt(x + z) - z`` with ``z = (x == 0)`` (exact: ``z`` is 0 wherever ``x`` is not)."""
     if x.device.type != "cpu":
         return x.sqrt_()
-    z = torch.eq(x, _sc(0.0, x.dtype), out=space.get("zero", x.shape))
+    z = torch.eq(x, _sc(0.0, x.dtype), out=space.get("dev", x.shape))  # "dev" is free by then
     return x.add_(z).sqrt_().sub_(z)
 
 
@@ -260,7 +260,8 @@ def _chunk_views(
         "pad_l": (gp[..., 0:1], gp[..., q : q + 1]),
         "pad_r": (gp[..., w + 1 : w + 2], gp[..., w - 1 : w] if w > 1 else gp[..., 1:2]),
         "lap": (gp[..., :-2, 1:-1], gp[..., 1:-1, :-2], gp[..., 1:-1, 1:-1], gp[..., 1:-1, 2:], gp[..., 2:, 1:-1]),
-        "sat": space.get("sat", (f, 1, r, w)), "mean": space.get("mean", (f, 1, r, w)),
+        # the mean reuses the grey's buffer (free once the contrast is done): a smaller working set in cache
+        "sat": space.get("sat", (f, 1, r, w)), "mean": space.get("gp", (f, 1, r, w)),
         "dev": space.get("dev", (f, 1, r, w)), "d3": space.get("d3", (f, c, r, w)),
         "expo": space.get("expo", (f, 1, r, w)),
     }
@@ -388,7 +389,7 @@ def _normalised_rows(
     _chunk_weight_into(xin, dst.flatten(0, 1), space, space64, wc, ws, we, sigma, gw, opencv, levels)
     if mask is not None:
         dst.masked_fill_(~(mask.all(dim=2, keepdim=True) if mask.shape[2] > 1 else mask), 0.0)
-    tot = space.get("total", (dst.shape[0], 1, 1, r1 - r0, dst.shape[-1]))
+    tot = space.get("gp", (dst.shape[0], 1, 1, r1 - r0, dst.shape[-1]))  # the grey's buffer is free by then
     torch.sum(dst, dim=1, keepdim=True, out=tot).clamp_min_(_sc(torch.finfo(space.dtype).tiny, space.dtype))
     dst.div_(tot)
     return xin

@@ -297,6 +297,24 @@ def test_uint8_codes_equal_their_float_frames(kw, h, w, device):
         assert float((fuse_mertens(z / 255.0, **kw) - fuse_mertens(z, **kw)).abs().max()) <= 1e-6
 
 
+def test_one_pass_path_rejects_bad_values_anywhere(monkeypatch):
+    """On the one-pass path too (many chunks), a NaN, an Inf, a value above 1 or below 0 anywhere (first row,
+    last row of the last frame, middle) raises a typed error naming the problem; -0.0 passes (it is in [0, 1])."""
+    from torchhdr.fusion import mertens as mod
+
+    monkeypatch.setattr(mod, "_CHUNK_PIXELS", 3000)  # many chunks
+    x = torch.rand(2, 3, 3, 130, 90, generator=torch.Generator().manual_seed(4))
+    for bad, match in ((float("nan"), "finite"), (float("inf"), "finite"), (1.5, "<= 1"), (-0.25, ">= 0")):
+        for where in ((1, 2, 0, 129, 89), (0, 0, 2, 0, 0), (1, 1, 1, 64, 45)):
+            y = x.clone()
+            y[where] = bad
+            with pytest.raises(ValueRangeError, match=match):
+                fuse_mertens(y, **OPENCV)
+    y = x.clone()
+    y[0, 1, 0, 5, 5] = -0.0
+    assert torch.isfinite(fuse_mertens(y)).all() and torch.equal(y[0, 1, 0, 5, 5], torch.tensor(-0.0))
+
+
 # ---------------------------------------------------------------------------------------------- OpenCV parity
 
 

@@ -673,7 +673,8 @@ def fuse_mertens(
     codes = images.dtype == torch.uint8
     wk = torch.float32 if arithmetic == "opencv" or codes else _work(images.dtype)
     fast = not (torch.is_grad_enabled() and images.requires_grad)
-    if fast and nl > 1 and h * w > _pyr._BATCH_PIXELS and (codes or images.dtype == wk) and b > 0:
+    one_pass = fast and nl > 1 and h * w > _pyr._BATCH_PIXELS and (codes or images.dtype == wk) and b > 0
+    if one_pass:
         # the full-size level in one pass with the weights (which are never stored whole), then the rest
         g1, p1, lap = _fuse_top(images, mask, wc, ws, we, sg, gw, arithmetic)
         out = _pyr._blend_ws(images, None, nl, _Workspace(images.device, wk), g1, lap, p1)

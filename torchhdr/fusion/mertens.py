@@ -20,6 +20,12 @@ there are rounding noise (~1e-7, or exactly 0) next to its 1e-12 floor, and the 
 (plain float arithmetic differs from cv2 by up to 150/255 on those pixels). OpenCV's saturation is
 ``sqrt(sum_c (x_c - mean)^2)``, ``sqrt(C)`` x the standard deviation that the default arithmetic uses (a constant
 factor, removed by the normalisation).
+
+Without autograd :func:`fuse_mertens` computes the blend's full-size level in one pass over cache-sized chunks of
+rows (:func:`_fuse_top`): per chunk the frames' first reduction, the normalised weights and ``sum_n w_n x_n``, then,
+a few rows behind, the weights' reduction and ``- sum_n w_n up(G_1,n)``; the weights live in a small window of rows,
+so only the result is written full size. The coarser levels follow (:func:`~torchhdr.fusion.pyramids._blend_ws`).
+uint8 frames (the codes ``z = 255 x`` read from 8-bit files) are converted chunk by chunk inside that pass.
 """
 
 from __future__ import annotations
@@ -561,7 +567,8 @@ def mertens_weights(
     renormalised); a pixel valid in no frame has zero weight in every frame.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``C`` in (1, 3), RGB order.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``C`` in (1, 3), RGB order; or uint8 codes
+            ``z = 255 x`` (taken as the float32 frames ``z / 255``, for ``opencv`` ``z * float32(1 / 255)``).
         mask: optional bool ``(B, N, 1, H, W)`` (or ``(B, N, C, H, W)``: a pixel counts where all its channels are
             valid), True = valid.
         contrast: exponent ``w_C >= 0`` of the contrast measure.
@@ -581,7 +588,8 @@ def mertens_weights(
         float64 input with the default arithmetic) on the device of ``images``.
 
     Raises:
-        ShapeError / DTypeError / ValueRangeError: bad stack (not 5-D float in [0, 1], ``C`` not 1 or 3) or mask.
+        ShapeError / DTypeError / ValueRangeError: bad stack (not 5-D float in [0, 1] or uint8, ``C`` not 1 or 3)
+            or mask.
         DeviceError: mask on another device.
         ConfigError: negative exponents, ``sigma <= 0``, unknown ``grey`` or ``arithmetic``.
 
@@ -626,12 +634,17 @@ def fuse_mertens(
     any H x W). Paper defaults: exponents (1, 1, 1), sigma 0.2, clipped to [0, 1]. Preset ``opencv``
     (exponents 1, 1, 0, ``grey="opencv"``, ``arithmetic="opencv"``, ``clip=False``) matches
     ``cv2.createMergeMertens().process`` on 8-bit BGR frames (to ~2e-4/255 on real data). Fusing N copies of one
-    image returns that image. Works in float32 (float64 stays float64); without autograd the weights
-    and the blend run on cache-sized chunks of rows in reused buffers (see
-    :func:`~torchhdr.fusion.laplacian_blend`).
+    image returns that image. Works in float32 (float64 stays float64). Without autograd the full-size level is
+    ONE pass over cache-sized chunks of rows (weights, both first reductions and the full-size Laplacian term;
+    the full-size weights are never stored), then the coarser levels (see
+    :func:`~torchhdr.fusion.laplacian_blend`). 8-bit frames can be given as they were read, as uint8 codes
+    ``z = 255 x`` (what cv2.MergeMertens is given): they are converted chunk by chunk (never whole, no value
+    pass), and the result is bit-identical to that of their float32 frames (``z / 255``; OpenCV's levels
+    ``z * float32(1 / 255)`` for ``arithmetic="opencv"``).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``C`` in (1, 3), any frame order.
+        images: exposure stack ``(B, N, C, H, W)``, float in [0, 1] or uint8 codes, ``C`` in (1, 3), any frame
+            order.
         mask: optional bool ``(B, N, 1, H, W)``, True = valid (e.g. from align.warp); invalid pixels get weight 0.
         contrast, saturation, exposedness: exponents (>= 0) of the three quality measures.
         sigma: width of the well-exposedness Gaussian (> 0).
@@ -642,10 +655,10 @@ def fuse_mertens(
             :func:`mertens_weights`).
 
     Returns:
-        fused image ``(B, C, H, W)``, dtype and device of ``images``.
+        fused image ``(B, C, H, W)``, dtype (float32 for uint8 codes) and device of ``images``.
 
     Raises:
-        ShapeError / DTypeError / ValueRangeError: bad stack or mask.
+        ShapeError / DTypeError / ValueRangeError: bad stack (not 5-D float in [0, 1] or uint8) or mask.
         DeviceError: mask on another device.
         ConfigError: bad exponents, sigma, grey, levels, clip or arithmetic.
 

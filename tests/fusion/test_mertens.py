@@ -262,7 +262,9 @@ def test_one_pass_top_level_equals_the_autograd_path(monkeypatch, kw, chunk, h, 
     g = torch.Generator().manual_seed(h + w)
     x = ((torch.rand(2, 3, 3, h, w, generator=g) * 255).round() / 255).to(device)
     mask = (torch.rand(2, 3, 1, h, w, generator=g) > 0.2).to(device)
-    for m in (None, mask):
+    per_channel = (torch.rand(2, 3, 3, h, w, generator=g) > 0.1).to(device)  # valid where all channels are
+    shared = mask[:1]  # (1, N, 1, H, W): broadcast over the batch
+    for m in (None, mask, per_channel, shared):
         fast = fuse_mertens(x, m, **kw)
         slow = fuse_mertens(x.clone().requires_grad_(True), m, **kw).detach()
         assert float((fast - slow).abs().max()) <= 1e-6

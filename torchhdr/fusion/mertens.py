@@ -136,8 +136,8 @@ def _from_codes(codes: torch.Tensor, arithmetic: str) -> torch.Tensor:
     """float32 frames of uint8 codes ``z = 255 x``: ``z / 255``, or for ``opencv`` OpenCV's levels
     ``z * float32(1 / 255)`` (:func:`opencv_levels` leaves them unchanged)."""
     if arithmetic == "opencv":
-        return codes * _sc(_f32(1.0 / 255.0), torch.float32)
-    return codes / _sc(255.0, torch.float32)
+        return codes * _sc(_f32(1.0 / 255.0), codes, torch.float32)
+    return codes / _sc(255.0, codes, torch.float32)
 
 
 def _rows(x: torch.Tensor, r0: int, r1: int) -> torch.Tensor:
@@ -243,7 +243,7 @@ def _sqrt_(x: torch.Tensor, space: _Workspace) -> torch.Tensor:
     again after: ``sqrt(x + z) - z`` with ``z = (x == 0)`` (exact: ``z`` is 0 wherever ``x`` is not)."""
     if x.device.type != "cpu":
         return x.sqrt_()
-    z = torch.eq(x, _sc(0.0, x.dtype), out=space.get("dev", x.shape))  # "dev" is free by then
+    z = torch.eq(x, _sc(0.0, x), out=space.get("dev", x.shape))  # "dev" is free by then
     return x.add_(z).sqrt_().sub_(z)
 
 
@@ -304,7 +304,7 @@ def _chunk_weight_into(
     src, xi = v["src"], v["xi"]
     rgb, rgb_i = v.get("rgb"), v.get("rgb_i")
     if opencv and levels:  # 8-bit levels (the source chunk is read once; everything after runs in cache)
-        torch.mul(xh, _sc(255.0, src.dtype), out=src).round_().mul_(_sc(_f32(1.0 / 255.0), src.dtype))
+        torch.mul(xh, _sc(255.0, src), out=src).round_().mul_(_sc(_f32(1.0 / 255.0), src))
     elif levels:
         src.copy_(xh)
     else:  # xh is already a cache-sized buffer of the caller's: read it in place
@@ -320,17 +320,17 @@ def _chunk_weight_into(
         else:
             red, green, blue = rgb
             if opencv and space64 is None:  # fma(R, w_R, fma(B, w_B, G w_G)) in two fused float32 calls
-                torch.mul(green, _sc(_f32(gw[1]), gi.dtype), out=gi)
+                torch.mul(green, _sc(_f32(gw[1]), gi), out=gi)
                 gi.add_(blue, alpha=_f32(gw[2])).add_(red, alpha=_f32(gw[0]))
             elif opencv:
                 t64 = v["t64"]
-                torch.mul(green, _sc(_f32(gw[1]), gi.dtype), out=gi)
+                torch.mul(green, _sc(_f32(gw[1]), gi), out=gi)
                 t64.copy_(gi).add_(blue, alpha=_f32(gw[2]))
                 gi.copy_(t64)
                 t64.copy_(gi).add_(red, alpha=_f32(gw[0]))
                 gi.copy_(t64)
             else:
-                torch.mul(red, _sc(gw[0], gi.dtype), out=gi)
+                torch.mul(red, _sc(gw[0], gi), out=gi)
                 gi.add_(green, alpha=gw[1]).add_(blue, alpha=gw[2])
         for dst, s_ in (v["pad_l"], v["pad_r"]):
             dst.copy_(s_)
@@ -345,7 +345,7 @@ def _chunk_weight_into(
         if opencv:
             red, green, blue = rgb_i
             d = v["dev"]
-            torch.add(blue, green, out=mean).add_(red).mul_(_sc(_f32(1.0 / 3.0), mean.dtype))
+            torch.add(blue, green, out=mean).add_(red).mul_(_sc(_f32(1.0 / 3.0), mean))
             torch.sub(blue, mean, out=sat)
             sat.mul_(sat)
             for ch in (green, red):
@@ -369,7 +369,7 @@ def _chunk_weight_into(
         have = True
     if not have:
         out.fill_(1.0)
-    out.add_(_sc(_EPS, out.dtype))
+    out.add_(_sc(_EPS, out))
 
 
 def _normalised_rows(
@@ -396,7 +396,7 @@ def _normalised_rows(
     if mask is not None:
         dst.masked_fill_(~(mask.all(dim=2, keepdim=True) if mask.shape[2] > 1 else mask), 0.0)
     tot = space.get("gp", (dst.shape[0], 1, 1, r1 - r0, dst.shape[-1]))  # the grey's buffer is free by then
-    torch.sum(dst, dim=1, keepdim=True, out=tot).clamp_min_(_sc(torch.finfo(space.dtype).tiny, space.dtype))
+    torch.sum(dst, dim=1, keepdim=True, out=tot).clamp_min_(_sc(torch.finfo(space.dtype).tiny, tot))
     dst.div_(tot)
     return xin
 
@@ -492,7 +492,7 @@ def _fuse_top(
     x = images.flatten(0, 1)
     step = max(_chunk_rows(b, n, w, dev), _LAG)
     space, space64 = _spaces(images, wk, wc, opencv)
-    scale = _sc(_f32(1.0 / 255.0), wk) if opencv else _sc(255.0, wk)
+    scale = _sc(_f32(1.0 / 255.0), x, wk) if opencv else _sc(255.0, x, wk)
     args = (wc, ws, we, sigma, gw, opencv)
     h1, w1 = (h + 1) // 2, (w + 1) // 2
     g1 = torch.empty(b * n, c, h1, w1, dtype=wk, device=dev)
@@ -518,7 +518,7 @@ def _fuse_top(
         c0, c1 = r0 // 2, (r1 + 1) // 2  # first G_1: reads rows r0 - 2 .. r1, which the weights then find in cache
         gc = g1.narrow(-2, c0, c1 - c0)
         _down_rows_ws(xf, c0 - f0 // 2, c1 - f0 // 2, gc, space)
-        gc.mul_(_sc(1.0 / 256.0, wk))
+        gc.mul_(_sc(1.0 / 256.0, gc))
         oc = wv[..., r0 - s :, :]
         m = None if mask is None else mask[..., r0:r1, :]
         xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels=not codes)
@@ -533,7 +533,7 @@ def _fuse_top(
         if pend > pdone:
             pc = p1.narrow(-2, pdone, pend - pdone)
             _down_rows_ws(wv.flatten(0, 1), pdone - s // 2, pend - s // 2, pc, space)
-            pc.mul_(_sc(1.0 / 256.0, wk))
+            pc.mul_(_sc(1.0 / 256.0, pc))
             pdone = pend
         # Laplacian rows [2a, 2e) need G_1 rows a - 1 .. e (computed: < c1) and weight rows >= 2a >= s
         lend = h1 if r1 == h else c1 - 1

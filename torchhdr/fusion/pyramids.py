@@ -81,11 +81,18 @@ class _Workspace:
 
 
 @functools.lru_cache(maxsize=256)
-def _sc(value: float, dtype: torch.dtype) -> torch.Tensor:
-    """``value`` as a 0-dim CPU tensor of ``dtype``, cached: ``x.mul_(t)`` with it is the same product as
-    ``x.mul_(value)`` without the per-call conversion of a Python scalar (measured ~1.3 us of a 2 us call; the
-    fast paths make hundreds of these calls per image). CPU 0-dim tensors are valid scalars on every device."""
+def _cpu_scalar(value: float, dtype: torch.dtype) -> torch.Tensor:
     return torch.tensor(value, dtype=dtype)
+
+
+def _sc(value: float, like: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor | float:
+    """``value`` for an op on ``like``: on CPU a cached 0-dim tensor of ``dtype`` (default ``like``'s):
+    ``x.mul_(t)`` with it is the same product as ``x.mul_(value)`` without the per-call conversion of a Python
+    scalar (measured ~1.3 us of a 2 us call; the fast paths make hundreds of these calls per image); elsewhere the
+    Python number itself."""
+    if like.device.type != "cpu":
+        return value
+    return _cpu_scalar(value, like.dtype if dtype is None else dtype)
 
 
 def _buffer(ws: _Workspace | None, name: str, shape: Sequence[int], like: torch.Tensor) -> torch.Tensor:
@@ -214,7 +221,7 @@ def _down(
         c1 = min(mh, c0 + step)
         oc = out[..., c0:c1, :]
         _down_rows_ws(x, c0, c1, oc, ws)
-        oc.mul_(_sc(1.0 / 256.0, oc.dtype))
+        oc.mul_(_sc(1.0 / 256.0, oc))
     return out
 
 
@@ -261,10 +268,10 @@ def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspac
     pl.copy_(pl_src)
     pr.copy_(pr_src)
     torch.add(le, ri, out=even).add_(mm, alpha=6.0)
-    torch.add(mm, ri, out=odd).mul_(_sc(4.0, odd.dtype))
+    torch.add(mm, ri, out=odd).mul_(_sc(4.0, odd))
     torch.complex(even, odd, out=hz)  # interleave: one vectorised pass
     torch.add(up, down, out=oe).add_(mid, alpha=6.0)
-    torch.add(mid, down, out=oo).mul_(_sc(4.0, oo.dtype))
+    torch.add(mid, down, out=oo).mul_(_sc(4.0, oo))
     return u
 
 
@@ -660,7 +667,7 @@ def _blend_ws(
         r0, rows = 2 * a, min(2 * e, h) - 2 * a
         oc = out.narrow(-2, r0, rows)
         if base is None:
-            torch.mul(_up_rows(r1, a, e, (h, w), ws), _sc(1.0 / 64.0, wk), out=oc)
+            torch.mul(_up_rows(r1, a, e, (h, w), ws), _sc(1.0 / 64.0, oc), out=oc)
         else:
             oc.add_(_up_rows(r1, a, e, (h, w), ws), alpha=1.0 / 64.0)
         for g1k, xk, pk in frames:

@@ -690,7 +690,7 @@ def fuse_mertens(
     if one_pass:
         # the full-size level in one pass with the weights (which are never stored whole), then the rest
         g1, p1, lap = _fuse_top(images, mask, wc, ws, we, sg, gw, arithmetic)
-        out = _pyr._blend_ws(images, None, nl, _Workspace(images.device, wk), g1, lap, p1)
+        out = _pyr._blend_ws(images, None, nl, _Workspace(images.device, wk), (g1, p1, lap))
         del g1, p1, lap
     else:
         if codes:

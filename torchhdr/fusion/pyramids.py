@@ -622,61 +622,50 @@ def _blend_small(g: torch.Tensor, p: torch.Tensor, sizes: Sequence[tuple[int, in
 
 def _blend_ws(
     images: torch.Tensor,
-    weights: torch.Tensor,
+    weights: torch.Tensor | None,
     nl: int,
     ws: _Workspace,
-    reduced: torch.Tensor | None = None,
-    base: torch.Tensor | None = None,
-    reduced_weights: torch.Tensor | None = None,
+    top: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """laplacian_blend without autograd, level by level from coarse to fine, result ``(B, C, H, W)`` in the work
-    dtype. Reduce every frame and weight map once (``G_1``, all frames kept), blend the coarser levels
+    dtype. Reduce every frame and weight map once (``G_1``, ``P_1``, all frames kept), blend the coarser levels
     recursively into ``R_1`` (the collapsed blend of levels >= 1), then ONE pass over the full-size rows, chunk by
     chunk: ``out = up(R_1) + sum_n (G_0,n - up(G_1,n)) P_0,n``. The chunk of ``out`` stays in cache while every
     frame is added, so each full-size image, weight map and the result are streamed once in that pass (the
-    Laplacian levels and the blended pyramid are never written whole). ``reduced``: ``G_1`` ``(B, N, C, h_1, w_1)``
-    if already computed; ``base``: ``sum_n P_0,n G_0,n`` ``(B, C, H, W)`` if already computed (overwritten with the
-    result; the pass then reads no frame: ``out = base + up(R_1) - sum_n up(G_1,n) P_0,n``). With
-    ``reduced_weights`` (``P_1`` ``(B, N, 1 or C, h_1, w_1)``, given together with ``reduced`` and ``base``):
-    ``base`` already holds the whole full-size term ``sum_n P_0,n (G_0,n - up(G_1,n))`` (computed by the caller
-    while its rows were in cache, see :func:`_lap_term`), and the pass only adds ``up(R_1)``. Levels of at most
-    64 x 64 pixels: :func:`_blend_small`."""
+    Laplacian levels and the blended pyramid are never written whole). ``top = (G_1, P_1, L)``: the full-size
+    level already done by the caller (``L = sum_n P_0,n (G_0,n - up(G_1,n))``, computed while its rows were in
+    cache: :func:`~torchhdr.fusion.mertens._fuse_top` with :func:`_lap_term`); ``L`` becomes the result and the
+    pass only adds ``up(R_1)`` (``weights`` is unused then). Levels of at most 64 x 64 pixels:
+    :func:`_blend_small`."""
     b, n, c, h, w = images.shape
     wk = ws.dtype
-    if nl == 1 or h * w <= _BATCH_PIXELS:
-        out = _blend_small(images.to(wk), weights.to(wk), _sizes(h, w, nl))
-        return out if base is None else base.copy_(out)
-    h1, w1 = (h + 1) // 2, (w + 1) // 2
-    g1 = torch.empty(b, n, c, h1, w1, dtype=wk, device=images.device) if reduced is None else reduced
-    done = reduced_weights is not None
-    if done:
-        p1 = reduced_weights
+    if top is None and (nl == 1 or h * w <= _BATCH_PIXELS):
+        return _blend_small(images.to(wk), weights.to(wk), _sizes(h, w, nl))
+    h1 = (h + 1) // 2
+    if top is not None:
+        g1, p1, out = top
     else:
-        p1 = torch.empty(b, n, weights.shape[2], h1, w1, dtype=wk, device=images.device)
-    for k in range(n):
-        if reduced is None:
+        g1 = torch.empty(b, n, c, h1, (w + 1) // 2, dtype=wk, device=images.device)
+        p1 = torch.empty(b, n, weights.shape[2], h1, (w + 1) // 2, dtype=wk, device=images.device)
+        for k in range(n):
             _down(images[:, k].to(wk), ws, out=g1[:, k])
-        if not done:
             _down(weights[:, k].to(wk), ws, out=p1[:, k])
+        out = torch.empty(b, c, h, w, dtype=wk, device=images.device)
     r1 = _blend_ws(g1, p1, nl - 1, ws)
-    out = torch.empty(b, c, h, w, dtype=wk, device=images.device) if base is None else base
-    frames = [] if done else [(g1[:, k], images[:, k], weights[:, k]) for k in range(n)]
+    frames = [] if top is not None else [(g1[:, k], images[:, k], weights[:, k]) for k in range(n)]
     step = _up_step(g1[:, 0])
     for a in range(0, h1, step):
         e = min(h1, a + step)
         r0, rows = 2 * a, min(2 * e, h) - 2 * a
         oc = out.narrow(-2, r0, rows)
-        if base is None:
-            torch.mul(_up_rows(r1, a, e, (h, w), ws), _sc(1.0 / 64.0, oc), out=oc)
-        else:
+        if top is not None:
             oc.add_(_up_rows(r1, a, e, (h, w), ws), alpha=1.0 / 64.0)
+        else:
+            torch.mul(_up_rows(r1, a, e, (h, w), ws), _sc(1.0 / 64.0, oc), out=oc)
         for g1k, xk, pk in frames:
             up = _up_rows(g1k, a, e, (h, w), ws)
-            if base is None:
-                lap = torch.add(xk.narrow(-2, r0, rows), up, alpha=-1.0 / 64.0, out=up)
-                oc.addcmul_(lap, pk.narrow(-2, r0, rows))
-            else:
-                oc.addcmul_(up, pk.narrow(-2, r0, rows), value=-1.0 / 64.0)
+            lap = torch.add(xk.narrow(-2, r0, rows), up, alpha=-1.0 / 64.0, out=up)
+            oc.addcmul_(lap, pk.narrow(-2, r0, rows))
     return out
 
 
@@ -693,7 +682,7 @@ def _lap_term(
     ``frames`` pairs ``(G_1,n (B, C, h_1, w_1), P_0,n)``, ``P_0,n`` ``(B, 1 or C, rows, W)`` holding the rows from
     ``offset`` on (the weights' window in :func:`~torchhdr.fusion.mertens._fuse_top`); reads ``G_1`` rows
     ``a - 1 .. e``. With
-    ``acc = sum_n P_0,n G_0,n`` this completes the blend's full-size Laplacian term (see :func:`_blend_ws`)."""
+    ``acc = sum_n P_0,n G_0,n`` this completes the blend's full-size Laplacian term (``top`` of :func:`_blend_ws`)."""
     step = _up_step(frames[0][0])
     h = size[0]
     for a0 in range(a, e, step):

@@ -155,6 +155,7 @@ def test_run_isolates_a_stack_that_fails_inside_the_pipeline(tmp_path):
     from torchhdr.core.errors import ValueRangeError
 
     class Picky(torch.nn.Module):  # a stand-in pipeline that refuses stacks whose first pixel is dark
+        inputs = ["images", "exposure"]
         outputs = ["radiance"]
         last_timings: list = []
 
@@ -237,8 +238,47 @@ def test_run_save_weights_writes_one_map_per_frame(tmp_path):
     cfg = yaml.safe_load((out / "resolved_config.yaml").read_text())
     assert cfg["steps"][1]["op"] == "merge.weights" and cfg["steps"][1]["args"]["estimator"] == "log"
     assert cfg["steps"][1]["args"]["weight_mode"] == "luminance" and "weights" in cfg["outputs"]
-    assert main(["run", "fuse_mertens", str(tmp_path / "s"), "--out", str(tmp_path / "o2"), "--quiet",
-                 "--save", "weights"]) == 2  # no merge to take weights from: a user error
+    nothing = tmp_path / "align_only.yaml"
+    nothing.write_text(yaml.safe_dump({"version": 1, "inputs": ["images"], "steps": [{"op": "align.mtb"}],
+                                       "outputs": ["shifts"]}))
+    assert main(["run", str(nothing), str(tmp_path / "s"), "--out", str(tmp_path / "o2"), "--quiet",
+                 "--save", "weights"]) == 2  # no merge or fusion to take weights from: a user error
+
+
+def test_run_fuse_mertens_needs_no_exposure_times_and_saves_its_weights(tmp_path):
+    """fuse_mertens runs on frames without any exposure information (no sidecar, no EXIF, no --exposures), which
+    a merge still rejects; --save weights inserts fusion.mertens_weights with the fusion's arguments: N maps, the
+    weights the fusion blends with (8-bit rounding), summing to 1."""
+    from torchhdr.fusion import fuse_mertens, mertens_weights
+    from torchhdr.io import write_image
+    from torchhdr.testing import synthetic_stack
+
+    s = synthetic_stack(height=40, width=56, generator=torch.Generator().manual_seed(4))
+    folder = tmp_path / "bare"
+    folder.mkdir()
+    for n in range(3):
+        write_image(folder / f"f{n}.png", s.images[0, n], bits=8)
+    out = tmp_path / "out"
+    rc = main(["run", "fuse_mertens", str(folder), "--out", str(out), "--quiet", "--save", "weights",
+               "--set", "steps.0.args.exposedness=0.5"])
+    assert rc == 0
+    frames = read_stack(folder, require_exposure=False).images[None]
+    args = {"contrast": 1.0, "saturation": 1.0, "exposedness": 0.5, "sigma": 0.2, "grey": "bt601",
+            "arithmetic": "default"}
+    fused = read_image(out / "bare.png")
+    assert float((fused - fuse_mertens(frames, **args)[0]).abs().max()) <= 0.5 / 255 + 1e-6
+    expect = mertens_weights(frames, **args)[0]
+    maps = torch.stack([read_image(out / f"bare_weights_{n}.png") for n in range(3)])
+    assert maps.shape == (3, 1, 40, 56)
+    assert float((maps - expect).abs().max()) <= 0.5 / 255 + 1e-6
+    assert float((maps.sum(0) - 1).abs().max()) <= 1.5 / 255 + 1e-6
+    cfg = yaml.safe_load((out / "resolved_config.yaml").read_text())
+    assert cfg["steps"][0] == {"op": "fusion.mertens_weights", "args": args} and "weights" in cfg["outputs"]
+    report = json.loads((out / "run.json").read_text())["stacks"][0]
+    assert report["status"] == "ok" and report["exposure_source"] == "none"
+    assert main(["run", "merge_debevec", str(folder), "--out", str(tmp_path / "o3"), "--quiet"]) == 1
+    report = json.loads((tmp_path / "o3" / "run.json").read_text())["stacks"][0]
+    assert report["status"] == "error" and "missing exposure" in report["error"]
 
 
 def test_run_deghost_flow_saves_flow_and_aligned_frames(tmp_path):

@@ -18,7 +18,7 @@ from torchhdr.core.errors import (
     ShapeError,
     ValueRangeError,
 )
-from torchhdr.fusion import FuseMertens, fuse_mertens, mertens_weights
+from torchhdr.fusion import FuseMertens, MertensWeights, fuse_mertens, mertens_weights
 from torchhdr.pipeline import Pipeline, build_op
 from torchhdr.pipeline.config import CONFIG_DIR
 from torchhdr.testing import synthetic_stack
@@ -194,6 +194,31 @@ def test_module_equals_function_and_config(stack):
     fn_kw = [p.name for p in inspect.signature(fuse_mertens).parameters.values() if p.kind == p.KEYWORD_ONLY]
     assert list(op.get_config()) == fn_kw and list(FuseMertens().get_config()) == fn_kw
     assert torch.equal(build_op("fusion.mertens", {"exposedness": 0.0})(x), fuse_mertens(x, exposedness=0.0))
+
+
+def test_weights_module_equals_function_and_feeds_the_blend(stack):
+    """fusion.mertens_weights: the module form of mertens_weights (config = the function's keywords, masks
+    respected); blending its output reproduces fuse_mertens, so the maps are the weights the fusion uses."""
+    import inspect
+
+    from torchhdr.fusion import laplacian_blend
+
+    x = stack.images
+    args = {k: v for k, v in OPENCV.items() if k not in ("levels", "clip")}
+    op = MertensWeights(**args)
+    assert op.op_name == "fusion.mertens_weights" and op.get_config() == args
+    fn_kw = [p.name for p in inspect.signature(mertens_weights).parameters.values() if p.kind == p.KEYWORD_ONLY]
+    assert list(op.get_config()) == fn_kw
+    w = op(x)
+    assert torch.equal(w, mertens_weights(x, **args))
+    assert torch.allclose(laplacian_blend(x, w), fuse_mertens(x, **OPENCV), atol=1e-6)
+    m = torch.ones(1, 3, 1, 48, 64, dtype=torch.bool)
+    m[:, 0, :, :10] = False
+    wm = build_op("fusion.mertens_weights", {"exposedness": 0.0})(x, m)
+    assert bool((wm[:, 0, :, :10] == 0).all()) and torch.allclose(wm.sum(1), torch.ones(1, 1, 48, 64))
+    assert MertensWeights(grey=(0.2, 0.7, 0.1)).get_config()["grey"] == [0.2, 0.7, 0.1]  # YAML-friendly
+    with pytest.raises(ConfigError, match="grey"):
+        MertensWeights(grey="nope")
 
 
 def test_pipeline_config_runs(stack):

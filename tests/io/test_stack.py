@@ -312,6 +312,16 @@ def test_batch_stacks(tmp_path):
         assert torch.equal(images[b : b + 1], single_images) and torch.equal(exposure[b : b + 1], single_exposure)
 
 
+def test_batch_stacks_without_exposure_times(tmp_path):
+    """Stacks read with require_exposure=False (exposure fusion needs no times): exposure None, images batched."""
+    s1 = read_stack(_frames(tmp_path / "one", ["a.png", "b.png"]), require_exposure=False)
+    s2 = read_stack(_frames(tmp_path / "two", ["a.png", "b.png"]), exposures=[3, 4])
+    assert s1.exposure is None and s1.metadata["source"] == "none"
+    images, exposure = batch_stacks([s1, s2])
+    assert exposure is None and images.shape == (2, 2, 3, 4, 6) and torch.equal(images[0], s1.images)
+    assert batch_stacks([s2])[1].tolist() == [[3.0, 4.0]]
+
+
 def test_batch_stacks_mismatch(tmp_path):
     s1 = read_stack(_frames(tmp_path / "one", ["a.png", "b.png"]), exposures=[1, 2])
     s3 = read_stack(_frames(tmp_path / "three", ["a.png", "b.png", "c.png"]), exposures=[1, 2, 3])

@@ -112,6 +112,7 @@ def run_stacks(
     from ..io import batch_stacks, read_stack, write_exr, write_image
 
     pipeline = pipeline.to(device)
+    needs_exposure = "exposure" in pipeline.inputs  # exposure fusion, e.g., takes the frames alone
     statuses: dict[str, dict[str, Any]] = {}
     loaded = []
     names_seen: dict[str, int] = {}
@@ -126,7 +127,7 @@ def run_stacks(
         statuses[name] = st
         t0 = time.perf_counter()
         try:
-            stack = read_stack(path, exposures=exposures)
+            stack = read_stack(path, exposures=exposures, require_exposure=needs_exposure)
             st["frames"] = len(stack.names)
             st["size"] = list(stack.images.shape[-2:])
             st["exposure_source"] = stack.metadata.get("source")
@@ -146,9 +147,11 @@ def run_stacks(
     def process(batch) -> None:
         images, exposure = batch_stacks([s for _, s in batch])
         t0 = time.perf_counter()
+        sample = {"images": images.to(device)}
+        if exposure is not None:
+            sample["exposure"] = exposure.to(device, images.dtype)
         with torch.no_grad():
-            out = pipeline({"images": images.to(device), "exposure": exposure.to(device, images.dtype)},
-                           return_all=collect is not None)
+            out = pipeline(sample, return_all=collect is not None)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         elapsed = time.perf_counter() - t0
@@ -231,29 +234,36 @@ def _now() -> str:
 #: merge ops whose weights ``--save weights`` can expose, and the estimator of each
 _WEIGHTED_MERGES = {"merge.debevec": "log", "merge.linear": "linear", "merge.robertson": "robertson"}
 
+#: weighted steps whose weights ``--save weights`` can expose, and the op that computes them
+_WEIGHT_OPS = {**dict.fromkeys(_WEIGHTED_MERGES, "merge.weights"), "fusion.mertens": "fusion.mertens_weights"}
+
 
 def with_weight_maps(pipe):
     """The pipeline with ``weights`` among its outputs (``--save weights``).
 
-    When no step writes ``weights``, a ``merge.weights`` step with the arguments (and input renames) of the last
-    merge.debevec / merge.linear / merge.robertson step is inserted just before it, so the maps are the normalised
-    per-frame weights that merge uses.
+    When no step writes ``weights``, a weights step is inserted just before the last merge.debevec / merge.linear /
+    merge.robertson / fusion.mertens step, with that step's arguments (those the weights op takes) and input
+    renames: ``merge.weights`` (its ``estimator`` from the merge), so the maps are the normalised per-frame weights
+    that merge uses, or ``fusion.mertens_weights``, the exposure-fusion weights before their Gaussian pyramids.
     """
     from ..pipeline import Pipeline, get_op
 
     cfg = pipe.to_config()
     if not any("weights" in s.writes() for s in pipe.steps):
-        idx = [i for i, s in enumerate(cfg["steps"]) if s["op"] in _WEIGHTED_MERGES]
+        idx = [i for i, s in enumerate(cfg["steps"]) if s["op"] in _WEIGHT_OPS]
         if not idx:
             raise ConfigError("--save weights: the pipeline writes no 'weights' and has no merge.debevec / "
-                              "merge.linear / merge.robertson step to take them from; add a merge.weights step")
-        merge_step = cfg["steps"][idx[-1]]
-        accepted = get_op("merge.weights").arguments()
-        args = {k: v for k, v in merge_step.get("args", {}).items() if k in accepted}
-        args["estimator"] = _WEIGHTED_MERGES[merge_step["op"]]
-        step = {"op": "merge.weights", "args": args}
-        if "in" in merge_step:
-            step["in"] = dict(merge_step["in"])
+                              "merge.linear / merge.robertson / fusion.mertens step to take them from; add a "
+                              "merge.weights or fusion.mertens_weights step")
+        source = cfg["steps"][idx[-1]]
+        op = _WEIGHT_OPS[source["op"]]
+        accepted = get_op(op).arguments()
+        args = {k: v for k, v in source.get("args", {}).items() if k in accepted}
+        if op == "merge.weights":
+            args["estimator"] = _WEIGHTED_MERGES[source["op"]]
+        step = {"op": op, "args": args}
+        if "in" in source:
+            step["in"] = dict(source["in"])
         cfg["steps"].insert(idx[-1], step)
     if "weights" not in cfg["outputs"]:
         cfg["outputs"].append("weights")
@@ -513,8 +523,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth of the PNG display image")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     r.add_argument("--save", action="append", choices=("weights", "flow", "aligned"), metavar="WHAT",
-                   help="also write 'weights': <stack>_weights_<n>.png, the merge's normalised weights of frame n "
-                        "as 8-bit grey (RGB for per-channel weights) maps; 'flow': <stack>_flow_<n>.png, the flow "
+                   help="also write 'weights': <stack>_weights_<n>.png, the merge's (or exposure fusion's) "
+                        "normalised weights of frame n as 8-bit grey (RGB for per-channel weights) maps; 'flow': <stack>_flow_<n>.png, the flow "
                         "of frame n to the reference in the Middlebury colour coding; 'aligned': "
                         "<stack>_aligned_<n>.png, frame n after alignment (align.warp / deghost.sen2012). Repeatable")
     r.set_defaults(func=cmd_run)

@@ -55,7 +55,15 @@ from .pyramids import (
     _Workspace,
 )
 
-__all__ = ["ARITHMETIC", "GREY_WEIGHTS", "FuseMertens", "fuse_mertens", "mertens_weights", "opencv_levels"]
+__all__ = [
+    "ARITHMETIC",
+    "GREY_WEIGHTS",
+    "FuseMertens",
+    "MertensWeights",
+    "fuse_mertens",
+    "mertens_weights",
+    "opencv_levels",
+]
 
 #: named grey conversions (weights of R, G, B in torchhdr's RGB channel order)
 GREY_WEIGHTS: dict[str, tuple[float, float, float]] = {
@@ -750,3 +758,50 @@ class FuseMertens(HDROp):
 
     def forward(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         return fuse_mertens(images, mask, **self.get_config())
+
+
+@register_op(
+    "fusion.mertens_weights",
+    inputs=("images",),
+    outputs=("weights",),
+    function=mertens_weights,
+    optional_inputs=("mask",),
+    differentiable=True,
+    compilable=False,
+    deterministic=True,
+)
+class MertensWeights(HDROp):
+    """Mertens et al. 2007 quality weights of every frame, normalised over the frames (module form of
+    :func:`mertens_weights`), written to the ``weights`` key.
+
+    ``forward(images, mask=None) -> weights (B, N, 1, H, W)``: the per-pixel weights :class:`FuseMertens` blends
+    with (before their Gaussian pyramids). ``torchhdr run --save weights`` inserts this step (with the
+    ``fusion.mertens`` step's arguments) into a fusion pipeline, to write one weight map per frame.
+
+    Example:
+        >>> w = MertensWeights(exposedness=0.0)(torch.rand(1, 3, 3, 16, 16))
+        >>> w.shape, bool(torch.allclose(w.sum(dim=1), torch.ones(1, 1, 16, 16)))
+        (torch.Size([1, 3, 1, 16, 16]), True)
+    """
+
+    def __init__(
+        self,
+        *,
+        contrast: float = 1.0,
+        saturation: float = 1.0,
+        exposedness: float = 1.0,
+        sigma: float = 0.2,
+        grey: Grey = "bt601",
+        arithmetic: str = "default",
+    ) -> None:
+        super().__init__()
+        _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
+        if isinstance(grey, tuple):
+            grey = list(grey)  # YAML-friendly
+        self._store_config(
+            contrast=contrast, saturation=saturation, exposedness=exposedness, sigma=sigma, grey=grey,
+            arithmetic=arithmetic,
+        )
+
+    def forward(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return mertens_weights(images, mask, **self.get_config())

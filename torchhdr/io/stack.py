@@ -388,7 +388,7 @@ def find_stacks(path: str | os.PathLike[str]) -> list[Path]:
     return stacks
 
 
-def batch_stacks(stacks: Sequence[Stack]) -> tuple[torch.Tensor, torch.Tensor]:
+def batch_stacks(stacks: Sequence[Stack]) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Stack several :class:`Stack` objects into a batch.
 
     ``[Stack (N, C, H, W)] * B -> images (B, N, C, H, W) float32, exposure (B, N) float64``.
@@ -397,7 +397,8 @@ def batch_stacks(stacks: Sequence[Stack]) -> tuple[torch.Tensor, torch.Tensor]:
         stacks: one or more stacks that agree in N, C, H and W.
 
     Returns:
-        ``(images, exposure)``.
+        ``(images, exposure)``; ``exposure`` is None when a stack was read without exposure times
+        (``read_stack(..., require_exposure=False)``).
 
     Raises:
         StackReadError: the list is empty, or two stacks differ in frame count / channels / size (names both
@@ -421,8 +422,11 @@ def batch_stacks(stacks: Sequence[Stack]) -> tuple[torch.Tensor, torch.Tensor]:
                 f"batch_stacks: stacks differ in (N, C, H, W): {first.path} has ({n0}, {c0}, {h0}, {w0}) but "
                 f"{s.path} has ({n}, {c}, {h}, {w}); batch only stacks of equal frame count, channels and size"
             )
-        if tuple(s.exposure.shape) != (s.images.shape[0],):
+    for s in stacks:
+        if s.exposure is not None and tuple(s.exposure.shape) != (s.images.shape[0],):
             raise StackReadError(f"batch_stacks: {s.path}: exposure shape {tuple(s.exposure.shape)} does not match N")
     images = torch.stack([s.images for s in stacks])
+    if any(s.exposure is None for s in stacks):
+        return images, None
     exposure = torch.stack([s.exposure.to(torch.float64) for s in stacks])
     return images, exposure

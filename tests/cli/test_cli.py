@@ -281,6 +281,26 @@ def test_run_fuse_mertens_needs_no_exposure_times_and_saves_its_weights(tmp_path
     assert report["status"] == "error" and "missing exposure" in report["error"]
 
 
+def test_run_fuse_mertens_opencv_preset_on_real_frames_matches_cv2(data_dir, tmp_path):
+    """The real fusion scenes have no EXIF exposure times (fusion needs none); ``--set steps.0.preset=opencv``
+    makes the shipped pipeline cv2.MergeMertens: the written PNG is within 3/255 + the 8-bit rounding of it."""
+    cv2 = pytest.importorskip("cv2")
+    import numpy as np
+
+    scene = data_dir / "fusion" / "SeaRock"
+    if not scene.is_dir():
+        pytest.skip(f"real test data missing: {scene}")
+    out = tmp_path / "out"
+    assert main(["run", "fuse_mertens", str(scene), "--out", str(out), "--quiet", "--set", "steps.0.preset=opencv"]) == 0
+    ref = cv2.createMergeMertens().process([cv2.imread(str(f)) for f in sorted(scene.glob("*.jpg"))])
+    ref = torch.from_numpy(np.ascontiguousarray(ref[..., ::-1])).permute(2, 0, 1).clamp(0, 1)
+    ours = read_image(out / "SeaRock.png")
+    assert ours.shape == ref.shape
+    assert float((ours - ref).abs().max()) * 255 <= 3.0 + 0.5 + 1e-3
+    cfg = yaml.safe_load((out / "resolved_config.yaml").read_text())
+    assert cfg["steps"][0]["args"]["arithmetic"] == "opencv" and cfg["steps"][0]["args"]["exposedness"] == 0.0
+
+
 def test_run_deghost_flow_saves_flow_and_aligned_frames(tmp_path):
     """deghost_flow runs end to end; --save flow writes one colour map per frame (the reference's is flat white:
     zero flow), --save aligned one frame per exposure; both listed in run.json."""

@@ -6,6 +6,7 @@ import torch
 from torchhdr.calibration import calibrate_debevec
 from torchhdr.core.errors import ConfigError, RegistryError
 from torchhdr.merge import merge_debevec
+from torchhdr.fusion import fuse_mertens
 from torchhdr.pipeline import Pipeline, apply_overrides, load_config
 from torchhdr.testing import synthetic_stack
 from torchhdr.tonemap import tonemap_reinhard2002
@@ -114,6 +115,35 @@ def test_presets(tmp_path):
     path.write_text(yaml.safe_dump(cfg))
     with pytest.raises(ConfigError, match="preset 'missing' not found"):
         load_config(path)
+
+
+def test_preset_override(tmp_path, monkeypatch):
+    """--set steps.N.preset=NAME applies the preset over the file's step args and under the other --set
+    overrides, whatever their order; it used to be accepted and silently ignored."""
+    import yaml
+
+    from torchhdr.pipeline.config import CONFIG_DIR
+
+    opencv = yaml.safe_load((CONFIG_DIR / "ops" / "fusion" / "opencv.yaml").read_text())["args"]
+    shipped = load_config("fuse_mertens")["steps"][0]["args"]
+    assert shipped["exposedness"] == 1.0 and shipped["clip"] is True  # the file restates defaults the preset changes
+    loaded = load_config("fuse_mertens", ["steps.0.preset=opencv"])
+    assert loaded["steps"][0]["args"] == {**shipped, **opencv} and "preset" not in loaded["steps"][0]
+    for order in (["steps.0.args.clip=true", "steps.0.preset=opencv"], ["steps.0.preset=opencv", "steps.0.args.clip=true"]):
+        args = load_config("fuse_mertens", order)["steps"][0]["args"]
+        assert args["clip"] is True and args["exposedness"] == 0.0 and args["arithmetic"] == "opencv"
+    fused = Pipeline.from_config("fuse_mertens", ["steps.0.preset=opencv"])
+    x = synthetic_stack(height=24, width=32, generator=torch.Generator().manual_seed(1)).images
+    torch.testing.assert_close(fused({"images": x})["ldr"], fuse_mertens(x, **opencv), rtol=0, atol=0)
+    (tmp_path / "mine.yaml").write_text("args: {exposedness: 0.25}\n")
+    monkeypatch.chdir(tmp_path)  # a path given on the command line is relative to the working directory
+    assert load_config("fuse_mertens", ["steps.0.preset=mine.yaml"])["steps"][0]["args"]["exposedness"] == 0.25
+    for bad, msg in [("steps.0.preset=nope", "preset 'nope' not found; presets for 'fusion': opencv"),
+                     ("steps.3.preset=opencv", "index 3 out of range"), ("steps.0.preset=[1]", "name or path")]:
+        with pytest.raises(ConfigError, match=msg):
+            load_config("fuse_mertens", [bad])
+    with pytest.raises(ConfigError, match="presets are resolved by load_config"):
+        apply_overrides(BASE, ["steps.0.preset=opencv"])
 
 
 def test_pipeline_equals_direct_calls_and_round_trips():

@@ -515,7 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("config", help="pipeline YAML file or shipped pipeline name (e.g. merge_debevec)")
     r.add_argument("inputs", nargs="+", metavar="INPUT", help="a stack folder or a folder of stack folders")
     r.add_argument("--out", required=True, help="output folder")
-    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override, e.g. steps.0.args.samples=100")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override, e.g. steps.0.args.samples=100, or an op preset: steps.0.preset=opencv")
     r.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (default cpu)")
     r.add_argument("--exposures", help="comma-separated exposure times in seconds (if no stack.yaml / EXIF)")
     r.add_argument("--batch-size", type=int, default=4, help="stacks of one size run together (default 4)")

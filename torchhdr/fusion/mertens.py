@@ -771,10 +771,9 @@ class FuseMertens(HDROp):
     deterministic=True,
 )
 class MertensWeights(HDROp):
-    """Mertens et al. 2007 quality weights of every frame, normalised over the frames (module form of
-    :func:`mertens_weights`), written to the ``weights`` key.
+    """Mertens et al. 2007 quality weights of every frame, normalised over the frames, into ``weights``.
 
-    ``forward(images, mask=None) -> weights (B, N, 1, H, W)``: the per-pixel weights :class:`FuseMertens` blends
+    Module form of :func:`mertens_weights`. ``forward(images, mask=None) -> weights (B, N, 1, H, W)``: the per-pixel weights :class:`FuseMertens` blends
     with (before their Gaussian pyramids). ``torchhdr run --save weights`` inserts this step (with the
     ``fusion.mertens`` step's arguments) into a fusion pipeline, to write one weight map per frame.
 

@@ -14,7 +14,9 @@ Schema::
         out: {op_key: sample_key}
     outputs: [radiance, ldr]
 
-Argument precedence: op defaults < preset file < step ``args`` < ``--set`` overrides. Files are read with
+Argument precedence: op defaults < preset file < step ``args`` < ``--set`` overrides. An override
+``steps.N.preset=NAME`` (e.g. ``--set steps.0.preset=opencv``) applies that preset to step N on top of the step's
+``args`` (the user's ``--set`` outranks the file), below the other ``--set`` overrides. Files are read with
 ``yaml.safe_load``; YAML never names Python import paths.
 """
 
@@ -95,8 +97,21 @@ def load_config(source: str | pathlib.Path | dict[str, Any], overrides: Iterable
         where = f"config {path}"
     cfg = validate_config(cfg, where=where)
     cfg = resolve_presets(cfg, base=base, where=where)
-    cfg = apply_overrides(cfg, overrides)
+    overrides = list(overrides)
+    presets = [o for o in overrides if _is_preset_override(o)]
+    for text in presets:  # --set steps.N.preset=NAME: over the step's args, under the other overrides
+        parts, name = _parse_override(text)
+        step = cfg["steps"][_index(cfg["steps"], parts[1], text)]
+        if not isinstance(name, str):
+            raise ConfigError(f"override {text!r}: a preset is a name or path, got {name!r}")
+        step["args"] = {**step["args"], **_preset_args(step["op"], name, pathlib.Path.cwd(), where)}
+    cfg = apply_overrides(cfg, [o for o in overrides if o not in presets])
     return validate_config(cfg, where=where)
+
+
+def _is_preset_override(text: str) -> bool:
+    key = text.split("=", 1)[0].strip().split(".")
+    return len(key) == 3 and key[0] == "steps" and key[2] == "preset"
 
 
 def validate_config(cfg: Any, *, where: str = "config") -> dict[str, Any]:
@@ -157,24 +172,26 @@ def resolve_presets(cfg: dict[str, Any], *, base: pathlib.Path, where: str = "co
         name = step.pop("preset", None)
         if name is None:
             continue
-        area = step["op"].split(".")[0]
-        candidates = [base / name, CONFIG_DIR / "ops" / area / f"{name}.yaml", CONFIG_DIR / "ops" / area / name]
-        path = next((p for p in candidates if p.is_file()), None)
-        if path is None:
-            avail = sorted(p.stem for p in (CONFIG_DIR / "ops" / area).glob("*.yaml"))
-            raise ConfigError(
-                f"{where}: step {i} ({step['op']}): preset {name!r} not found; presets for '{area}': "
-                f"{', '.join(avail) or 'none'}"
-            )
-        preset = _read_yaml(path, "preset")
-        if isinstance(preset, dict) and set(preset) <= {"op", "args", "description"} and "args" in preset:
-            if "op" in preset and preset["op"] != step["op"]:
-                raise ConfigError(f"preset {path}: is for op {preset['op']!r}, used by step {i} ({step['op']})")
-            preset = preset["args"]
-        if not isinstance(preset, dict):
-            raise ConfigError(f"preset {path}: expected a mapping of arguments, got {type(preset).__name__}")
-        step["args"] = {**preset, **step.get("args", {})}
+        step["args"] = {**_preset_args(step["op"], name, base, f"{where}: step {i}"), **step.get("args", {})}
     return cfg
+
+
+def _preset_args(op: str, name: str, base: pathlib.Path, where: str) -> dict[str, Any]:
+    """The arguments of preset ``name`` (a path relative to ``base``, or ``configs/ops/<area>/<name>.yaml``)."""
+    area = op.split(".")[0]
+    candidates = [base / name, CONFIG_DIR / "ops" / area / f"{name}.yaml", CONFIG_DIR / "ops" / area / name]
+    path = next((p for p in candidates if p.is_file()), None)
+    if path is None:
+        avail = sorted(p.stem for p in (CONFIG_DIR / "ops" / area).glob("*.yaml"))
+        raise ConfigError(f"{where} ({op}): preset {name!r} not found; presets for '{area}': {', '.join(avail) or 'none'}")
+    preset = _read_yaml(path, "preset")
+    if isinstance(preset, dict) and set(preset) <= {"op", "args", "description"} and "args" in preset:
+        if "op" in preset and preset["op"] != op:
+            raise ConfigError(f"preset {path}: is for op {preset['op']!r}, used by {where} ({op})")
+        preset = preset["args"]
+    if not isinstance(preset, dict):
+        raise ConfigError(f"preset {path}: expected a mapping of arguments, got {type(preset).__name__}")
+    return dict(preset)
 
 
 def _parse_override(text: str) -> tuple[list[str], Any]:
@@ -203,6 +220,9 @@ def apply_overrides(cfg: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     cfg = copy.deepcopy(cfg)
     for text in overrides:
         parts, value = _parse_override(text)
+        if _is_preset_override(text):
+            raise ConfigError(f"override {text!r}: presets are resolved by load_config (Pipeline.from_config, "
+                              "torchhdr run --set); apply_overrides takes argument values only")
         node: Any = cfg
         for j, p in enumerate(parts[:-1]):
             node = _descend(node, p, text, create=j >= 2)

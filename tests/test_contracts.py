@@ -57,6 +57,31 @@ def test_unknown_argument_lists_valid_ones(name):
     assert spec.summary, f"{name} has no docstring summary"
 
 
+CODES_OPS = [n for n in OPS if get_op(n).codes]
+
+
+def test_codes_ops_are_the_ones_that_take_8_bit_stacks():
+    assert set(CODES_OPS) == {"align.mtb", "align.row_column", "fusion.mertens", "fusion.mertens_weights"}
+
+
+@pytest.mark.parametrize("name", CODES_OPS)
+def test_codes_ops_give_the_float_result_for_uint8_codes(name):
+    """An op registered with codes=True takes uint8 codes z for ``images`` with the result of the float frames
+    z / 255 (what ``torchhdr run`` relies on when it keeps 8-bit stacks as codes)."""
+    import torch
+
+    from torchhdr.testing import synthetic_stack
+
+    spec = get_op(name)
+    assert spec.inputs == ("images",)
+    x = synthetic_stack(height=40, width=56, shifts=[[2, -1], [0, 0], [-3, 1]], generator=torch.Generator().manual_seed(5)).images
+    z = x.mul(255.0).round_().to(torch.uint8)
+    op = build_op(name)
+    with torch.inference_mode():
+        got, want = op(z), op(z.to(torch.float32) / 255.0)
+    assert got.dtype == want.dtype and torch.equal(got, want)
+
+
 def test_unknown_op_lists_valid_ones():
     with pytest.raises(RegistryError, match=r"unknown op 'merge.nope'; valid ops: .*merge.debevec"):
         get_op("merge.nope")

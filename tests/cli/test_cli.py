@@ -281,6 +281,37 @@ def test_run_fuse_mertens_needs_no_exposure_times_and_saves_its_weights(tmp_path
     assert report["status"] == "error" and "missing exposure" in report["error"]
 
 
+def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_them(tmp_path):
+    """takes_codes: fusion (and MTB + fusion) pipelines get 8-bit stacks as uint8 codes, anything with a step that
+    reads ``images`` as floats (merges, warps, renamed inputs) gets float32; the fused result is the same."""
+    from torchhdr.cli.main import run_stacks, takes_codes
+    from torchhdr.fusion import fuse_mertens
+
+    assert takes_codes(Pipeline.from_config("fuse_mertens"))
+    mtb_fuse = {"version": 1, "inputs": ["images"], "steps": [{"op": "align.mtb"}, {"op": "fusion.mertens"}],
+                "outputs": ["ldr", "shifts"]}
+    assert takes_codes(Pipeline.from_config(mtb_fuse))
+    for name in ("merge_debevec", "merge_debevec_aligned", "deghost_flow"):
+        assert not takes_codes(Pipeline.from_config(name)), name
+    renamed = {"version": 1, "inputs": ["images", "ldr"], "outputs": ["weights"],
+               "steps": [{"op": "fusion.mertens_weights", "in": {"images": "ldr"}}, {"op": "fusion.mertens_weights",
+                                                                                    "in": {"mask": "images"}}]}
+    assert not takes_codes(Pipeline.from_config(renamed))  # 'images' read as a mask
+    folder = _small_stack(tmp_path / "s")
+    got: dict = {}
+    statuses = run_stacks(Pipeline.from_config("fuse_mertens"), [folder], tmp_path / "out",
+                          device=torch.device("cpu"), progress=False, collect=got)
+    assert statuses[0]["status"] == "ok"
+    assert got["s"]["images"].dtype == torch.uint8
+    frames = read_stack(folder).images[None]
+    assert torch.equal(got["s"]["images"].to(torch.float32) / 255.0, frames[0])
+    torch.testing.assert_close(got["s"]["ldr"], fuse_mertens(frames)[0], rtol=0, atol=0)
+    merged: dict = {}
+    run_stacks(Pipeline.from_config("merge_debevec"), [folder], tmp_path / "o2", device=torch.device("cpu"),
+               progress=False, collect=merged)
+    assert merged["s"]["images"].dtype == torch.float32
+
+
 def test_run_fuse_mertens_opencv_preset_on_real_frames_matches_cv2(data_dir, tmp_path):
     """The real fusion scenes have no EXIF exposure times (fusion needs none); ``--set steps.0.preset=opencv``
     makes the shipped pipeline cv2.MergeMertens: the written PNG is within 3/255 + the 8-bit rounding of it."""

@@ -312,6 +312,30 @@ def test_batch_stacks(tmp_path):
         assert torch.equal(images[b : b + 1], single_images) and torch.equal(exposure[b : b + 1], single_exposure)
 
 
+def test_read_stack_codes(tmp_path, data_dir):
+    """codes=True keeps 8-bit frames as their uint8 codes (z = round(255 x) of the float frames); a stack with a
+    16-bit frame comes back float32, equal to the default read."""
+    g = torch.Generator().manual_seed(2)
+    folder = tmp_path / "eight"
+    folder.mkdir()
+    for n in range(3):
+        write_image(folder / f"f{n}.png", torch.rand(3, 5, 7, generator=g), bits=8)
+    plain = read_stack(folder, exposures=[1, 2, 4])
+    coded = read_stack(folder, exposures=[1, 2, 4], codes=True)
+    assert coded.images.dtype == torch.uint8 and coded.images.shape == plain.images.shape == (3, 3, 5, 7)
+    assert torch.equal(coded.images.to(torch.float32) / 255.0, plain.images)
+    assert torch.equal(coded.exposure, plain.exposure) and coded.metadata["bits"] == [8, 8, 8]
+    write_image(folder / "f1.png", torch.rand(3, 5, 7, generator=g), bits=16)  # now one 16-bit frame
+    mixed = read_stack(folder, exposures=[1, 2, 4], codes=True)
+    assert mixed.images.dtype == torch.float32 and mixed.metadata["bits"] == [8, 16, 8]
+    assert torch.equal(mixed.images, read_stack(folder, exposures=[1, 2, 4]).images)
+    memorial = data_dir / "stacks" / "memorial"
+    if memorial.is_dir():  # a real 16-frame PNG stack
+        real = read_stack(memorial, codes=True)
+        assert real.images.dtype == torch.uint8
+        assert torch.equal(real.images.to(torch.float32) / 255.0, read_stack(memorial).images)
+
+
 def test_batch_stacks_without_exposure_times(tmp_path):
     """Stacks read with require_exposure=False (exposure fusion needs no times): exposure None, images batched."""
     s1 = read_stack(_frames(tmp_path / "one", ["a.png", "b.png"]), require_exposure=False)

@@ -1057,6 +1057,7 @@ def align_mtb(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class AlignMTB(HDROp):
     """Median threshold bitmap alignment (Ward 2003): integer shifts of every frame to the reference.

@@ -361,6 +361,7 @@ def _check_args(exclude_range, max_shift, pairs, reference) -> None:
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class AlignRowColumn(HDROp):
     """Row / column histogram alignment (Guthier et al.): fast integer shifts of every frame to the reference.

@@ -113,6 +113,7 @@ def run_stacks(
 
     pipeline = pipeline.to(device)
     needs_exposure = "exposure" in pipeline.inputs  # exposure fusion, e.g., takes the frames alone
+    codes = takes_codes(pipeline)  # 8-bit stacks stay uint8 codes when every step reading them takes codes
     statuses: dict[str, dict[str, Any]] = {}
     loaded = []
     names_seen: dict[str, int] = {}
@@ -127,7 +128,7 @@ def run_stacks(
         statuses[name] = st
         t0 = time.perf_counter()
         try:
-            stack = read_stack(path, exposures=exposures, require_exposure=needs_exposure)
+            stack = read_stack(path, exposures=exposures, require_exposure=needs_exposure, codes=codes)
             st["frames"] = len(stack.names)
             st["size"] = list(stack.images.shape[-2:])
             st["exposure_source"] = stack.metadata.get("source")
@@ -149,7 +150,7 @@ def run_stacks(
         t0 = time.perf_counter()
         sample = {"images": images.to(device)}
         if exposure is not None:
-            sample["exposure"] = exposure.to(device, images.dtype)
+            sample["exposure"] = exposure.to(device, images.dtype if images.is_floating_point() else torch.float32)
         with torch.no_grad():
             out = pipeline(sample, return_all=collect is not None)
         if device.type == "cuda":
@@ -206,6 +207,20 @@ def run_stacks(
                 except per_stack_errors as exc1:
                     statuses[single[0]].update(status="error", error=f"{type(exc1).__name__}: {exc1}")
     return list(statuses.values())
+
+
+def takes_codes(pipeline) -> bool:
+    """Whether ``pipeline`` can be given 8-bit stacks as uint8 codes: every step that reads the ``images`` sample
+    key is an op registered with ``codes=True`` (e.g. ``fusion.mertens``, ``align.mtb``), reading it as its
+    ``images`` input. Stand-ins without steps get float stacks."""
+    steps = getattr(pipeline, "steps", None)
+    if not steps:
+        return False
+    for step in steps:
+        for op_key in (*step.spec.inputs, *step.spec.optional_inputs):
+            if step.in_map.get(op_key, op_key) == "images" and not (step.spec.codes and op_key == "images"):
+                return False
+    return True
 
 
 def write_run_report(out_dir: pathlib.Path, pipe, statuses: list[dict[str, Any]], *, config: str,

@@ -33,6 +33,9 @@ class OpSpec:
         optional_inputs: sample keys passed as keywords when present in the sample.
         outputs: sample keys written, in the order ``forward`` returns them.
         differentiable / compilable / deterministic: capabilities.
+        codes: the ``images`` input may also be uint8 8-bit codes ``z = 255 x`` (as read from 8-bit files), with
+            the same result as the float frames ``z / 255``; ``torchhdr run`` then reads 8-bit stacks as codes
+            when every step that reads ``images`` says so (a quarter of the memory, no float conversion pass).
         summary: first docstring line.
     """
 
@@ -46,6 +49,7 @@ class OpSpec:
     compilable: bool
     deterministic: bool
     summary: str
+    codes: bool = False
 
     def arguments(self) -> dict[str, Any]:
         """Constructor arguments and their defaults (``inspect.Parameter.empty`` when required)."""
@@ -70,6 +74,7 @@ def register_op(
     differentiable: bool = False,
     compilable: bool = False,
     deterministic: bool = True,
+    codes: bool = False,
 ) -> Callable[[type], type]:
     """Class decorator that registers an :class:`HDROp` subclass under ``name``.
 
@@ -94,6 +99,7 @@ def register_op(
             compilable=compilable,
             deterministic=deterministic,
             summary=doc[0] if doc else "",
+            codes=codes,
         )
         cls.op_name = name  # type: ignore[attr-defined]
         return cls

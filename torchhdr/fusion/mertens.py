@@ -719,6 +719,7 @@ def fuse_mertens(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class FuseMertens(HDROp):
     """Exposure fusion (Mertens et al. 2007) of a stack into a display image; preset ``opencv`` = cv2.MergeMertens.
@@ -769,6 +770,7 @@ class FuseMertens(HDROp):
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class MertensWeights(HDROp):
     """Mertens et al. 2007 quality weights of every frame, normalised over the frames, into ``weights``.

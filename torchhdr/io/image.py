@@ -302,9 +302,19 @@ def read_image(path: str | os.PathLike[str], *, return_info: bool = False) -> to
         (torch.Size([1, 1, 256]), torch.float32, 16)
     """
     arr, info = _decode(path)
-    scale = np.float32(65535.0 if info.bits == 16 else 255.0)
-    out = torch.from_numpy(np.ascontiguousarray(arr.transpose(2, 0, 1)).astype(np.float32) / scale)
+    out = _samples_to_float(arr, info)
     return (out, info) if return_info else out
+
+
+def _samples_to_float(arr: np.ndarray, info: ImageInfo) -> torch.Tensor:
+    """Decoded ``(H, W, C)`` uint8 / uint16 samples -> ``(C, H, W)`` float32 in [0, 1] (``/ (2**bits - 1)``)."""
+    scale = np.float32(65535.0 if info.bits == 16 else 255.0)
+    return torch.from_numpy(np.ascontiguousarray(arr.transpose(2, 0, 1)).astype(np.float32) / scale)
+
+
+def _samples_to_codes(arr: np.ndarray) -> torch.Tensor:
+    """Decoded ``(H, W, C)`` uint8 samples -> ``(C, H, W)`` uint8 codes, as stored."""
+    return torch.from_numpy(np.ascontiguousarray(arr.transpose(2, 0, 1)))
 
 
 def _png_has_trns(path: Path) -> bool:

@@ -35,7 +35,7 @@ import torch
 from ..core.errors import StackReadError
 from ._common import IMAGE_SUFFIXES
 from .exif import exposure_from_exif, read_exif
-from .image import read_image
+from .image import _decode, _samples_to_codes, _samples_to_float
 
 __all__ = ["Stack", "SIDECAR_NAME", "SIDECAR_KEYS", "list_frames", "read_stack", "find_stacks", "batch_stacks"]
 
@@ -50,7 +50,8 @@ class Stack:
     Attributes:
         path: the folder.
         names: frame file names (relative to ``path``), in frame order.
-        images: ``(N, C, H, W)`` float32 in [0, 1].
+        images: ``(N, C, H, W)`` float32 in [0, 1], or uint8 codes ``z = 255 x`` when read with ``codes=True``
+            (every frame 8-bit).
         exposure: ``(N,)`` float64 exposure times in seconds (ISO-100 seconds when taken from EXIF), or ``None``
             when read with ``require_exposure=False`` from a stack without exposure information.
         reference: index of the reference frame from the sidecar, or ``None``.
@@ -198,7 +199,11 @@ def _order(times: Sequence[float]) -> str:
 
 
 def read_stack(
-    path: str | os.PathLike[str], *, exposures: Sequence[float] | None = None, require_exposure: bool = True
+    path: str | os.PathLike[str],
+    *,
+    exposures: Sequence[float] | None = None,
+    require_exposure: bool = True,
+    codes: bool = False,
 ) -> Stack:
     """Read an exposure stack from a folder: frames as tensors plus exposure times in seconds.
 
@@ -216,6 +221,9 @@ def read_stack(
             ``exposures``, and no EXIF exposure in ANY frame) is read with ``exposure=None`` and
             ``metadata["source"] = "none"`` (for calibrators that estimate exposure ratios); a stack where only some
             frames have EXIF exposure is still an error.
+        codes: when every frame is 8-bit, keep the samples as uint8 codes ``z = 255 x`` (``images`` uint8, a
+            quarter of the float32 memory; for ops that take codes, e.g. ``fusion.mertens`` and ``align.mtb``);
+            a stack with any 16-bit frame is read as float32 as usual (``metadata["bits"]`` says which).
 
     Returns:
         :class:`Stack`.
@@ -263,9 +271,10 @@ def read_stack(
     formats: list[str] = []
     for name in names:
         try:
-            img, info = read_image(folder / name, return_info=True)
+            arr, info = _decode(folder / name)
         except StackReadError as exc:
             raise StackReadError(f"{folder}: frame {name} unreadable: {exc}") from exc
+        img = _samples_to_codes(arr) if codes and info.bits == 8 else _samples_to_float(arr, info)
         if images:
             c0, h0, w0 = images[0].shape
             c, h, w = img.shape
@@ -280,6 +289,8 @@ def read_stack(
         images.append(img)
         bits.append(info.bits)
         formats.append(info.format)
+    if codes and any(b != 8 for b in bits):  # a 16-bit frame: the whole stack as float32 (z / 255, as read_image)
+        images = [img.to(torch.float32).div_(255.0) if img.dtype == torch.uint8 else img for img in images]
     metadata["bits"] = bits
     metadata["formats"] = formats
 

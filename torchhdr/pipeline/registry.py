@@ -66,6 +66,8 @@ def describe_op(name: str) -> str:
         f"  (optional: {', '.join(spec.optional_inputs)})" if spec.optional_inputs else ""))
     lines.append(f"  writes:  {', '.join(spec.outputs)}")
     caps = [c for c in ("differentiable", "compilable", "deterministic") if getattr(spec, c)]
+    if spec.codes:
+        caps.append("uint8 codes")
     lines.append(f"  capabilities: {', '.join(caps) or 'none'}")
     lines.append("  arguments:")
     for arg, default in spec.arguments().items():

@@ -28,3 +28,30 @@ def test_aligned_pipeline_beats_unaligned():
     assert bool(out["mask"].float().mean() > 0.95)
     # same result on the pipeline's other output
     assert out["ldr"].shape == (1, 3, 96, 128)
+
+
+def test_fuse_mertens_aligned_pipeline_recovers_the_shifts_and_beats_unaligned_fusion():
+    """configs/pipelines/fuse_mertens_aligned.yaml (no exposure times): MTB finds the true shifts, and the fusion of
+    the warped frames (shifted-in pixels masked) is much closer to the fusion of the same scene shot without
+    shake than fusing the shaken frames is (inside the frames' common region; the masked border still reaches the
+    interior through the coarse pyramid levels, so the aligned result is not identical)."""
+    from torchhdr.fusion import fuse_mertens
+
+    shifts = torch.tensor([[[9, -6], [0, 0], [-7, 11]]])
+    kw = {"frames": 3, "height": 96, "width": 128, "stops": 2.0, "noise": (0.002, 0.001), "generator": 21}
+    s, still = synthetic_stack(shifts=shifts, **kw), synthetic_stack(**kw)
+    assert torch.equal(s.radiance, still.radiance)
+    pipe = Pipeline.from_config("fuse_mertens_aligned")
+    assert pipe.inputs == ["images"] and [st.spec.name for st in pipe.steps] == ["align.mtb", "align.warp",
+                                                                                 "fusion.mertens"]
+    out = pipe({"images": s.images}, return_all=True)
+    assert torch.equal(out["shifts"], shifts)
+    ldr = out["ldr"]
+    assert ldr.shape == (1, 3, 96, 128) and bool(((ldr >= 0) & (ldr <= 1)).all())
+    ref = fuse_mertens(still.images)
+    inner = (slice(None), slice(None), slice(12, -12), slice(12, -12))
+    err_aligned = float((ldr - ref)[inner].abs().mean())
+    err_shaken = float((fuse_mertens(s.images) - ref)[inner].abs().mean())
+    assert err_aligned < 0.4 * err_shaken, (err_aligned, err_shaken)
+    cropped = Pipeline.from_config("fuse_mertens_aligned", ["steps.1.args.crop=true"])({"images": s.images})
+    assert cropped["ldr"].shape == (1, 3, 96 - 6 - 11, 128 - 9 - 7)

@@ -10,7 +10,15 @@ import yaml
 from PIL import Image, TiffImagePlugin
 
 from torchhdr.core.errors import StackReadError
-from torchhdr.io import Stack, batch_stacks, find_stacks, list_frames, read_image, read_stack, write_image
+from torchhdr.io import (
+    Stack,
+    batch_stacks,
+    find_stacks,
+    list_frames,
+    read_image,
+    read_stack,
+    write_image,
+)
 
 
 def _frames(folder, names, *, size=(4, 6), channels=3):

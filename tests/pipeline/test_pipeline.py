@@ -5,8 +5,8 @@ import torch
 
 from torchhdr.calibration import calibrate_debevec
 from torchhdr.core.errors import ConfigError, RegistryError
-from torchhdr.merge import merge_debevec
 from torchhdr.fusion import fuse_mertens
+from torchhdr.merge import merge_debevec
 from torchhdr.pipeline import Pipeline, apply_overrides, load_config
 from torchhdr.testing import synthetic_stack
 from torchhdr.tonemap import tonemap_reinhard2002

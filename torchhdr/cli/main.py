@@ -540,8 +540,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     r.add_argument("--save", action="append", choices=("weights", "flow", "aligned"), metavar="WHAT",
                    help="also write 'weights': <stack>_weights_<n>.png, the merge's (or exposure fusion's) "
-                        "normalised weights of frame n as 8-bit grey (RGB for per-channel weights) maps; 'flow': <stack>_flow_<n>.png, the flow "
-                        "of frame n to the reference in the Middlebury colour coding; 'aligned': "
+                        "normalised weights of frame n as 8-bit grey (RGB for per-channel weights) maps; 'flow': "
+                        "<stack>_flow_<n>.png, the flow of frame n to the reference in the Middlebury colour "
+                        "coding; 'aligned': "
                         "<stack>_aligned_<n>.png, frame n after alignment (align.warp / deghost.sen2012). Repeatable")
     r.set_defaults(func=cmd_run)
 

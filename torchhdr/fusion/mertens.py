@@ -710,6 +710,18 @@ def fuse_mertens(
     return out
 
 
+def _module_config(
+    contrast: float, saturation: float, exposedness: float, sigma: float, grey: Grey, arithmetic: str
+) -> dict:
+    """The weight arguments of the fusion modules, checked, in the functions' keyword order (``grey`` weights
+    as a list: YAML-friendly)."""
+    _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
+    return {
+        "contrast": contrast, "saturation": saturation, "exposedness": exposedness, "sigma": sigma,
+        "grey": list(grey) if isinstance(grey, tuple) else grey, "arithmetic": arithmetic,
+    }
+
+
 @register_op(
     "fusion.mertens",
     inputs=("images",),
@@ -745,17 +757,13 @@ class FuseMertens(HDROp):
         arithmetic: str = "default",
     ) -> None:
         super().__init__()
-        _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
+        cfg = _module_config(contrast, saturation, exposedness, sigma, grey, arithmetic)
         if levels is not None:
             _resolve_levels(levels, 1, 1)
         if not isinstance(clip, bool):
             raise ConfigError(f"clip: expected a bool, got {clip!r}")
-        if isinstance(grey, tuple):
-            grey = list(grey)  # YAML-friendly
-        self._store_config(
-            contrast=contrast, saturation=saturation, exposedness=exposedness, sigma=sigma, grey=grey,
-            levels=levels, clip=clip, arithmetic=arithmetic,
-        )
+        arithmetic = cfg.pop("arithmetic")
+        self._store_config(**cfg, levels=levels, clip=clip, arithmetic=arithmetic)
 
     def forward(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         return fuse_mertens(images, mask, **self.get_config())
@@ -775,9 +783,10 @@ class FuseMertens(HDROp):
 class MertensWeights(HDROp):
     """Mertens et al. 2007 quality weights of every frame, normalised over the frames, into ``weights``.
 
-    Module form of :func:`mertens_weights`. ``forward(images, mask=None) -> weights (B, N, 1, H, W)``: the per-pixel weights :class:`FuseMertens` blends
-    with (before their Gaussian pyramids). ``torchhdr run --save weights`` inserts this step (with the
-    ``fusion.mertens`` step's arguments) into a fusion pipeline, to write one weight map per frame.
+    Module form of :func:`mertens_weights`. ``forward(images, mask=None) -> weights (B, N, 1, H, W)``: the
+    per-pixel weights :class:`FuseMertens` blends with (before their Gaussian pyramids). ``torchhdr run --save
+    weights`` inserts this step (with the ``fusion.mertens`` step's arguments) into a fusion pipeline, to write one
+    weight map per frame.
 
     Example:
         >>> w = MertensWeights(exposedness=0.0)(torch.rand(1, 3, 3, 16, 16))
@@ -796,13 +805,7 @@ class MertensWeights(HDROp):
         arithmetic: str = "default",
     ) -> None:
         super().__init__()
-        _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
-        if isinstance(grey, tuple):
-            grey = list(grey)  # YAML-friendly
-        self._store_config(
-            contrast=contrast, saturation=saturation, exposedness=exposedness, sigma=sigma, grey=grey,
-            arithmetic=arithmetic,
-        )
+        self._store_config(**_module_config(contrast, saturation, exposedness, sigma, grey, arithmetic))
 
     def forward(self, images: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         return mertens_weights(images, mask, **self.get_config())

@@ -402,7 +402,8 @@ def find_stacks(path: str | os.PathLike[str]) -> list[Path]:
 def batch_stacks(stacks: Sequence[Stack]) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Stack several :class:`Stack` objects into a batch.
 
-    ``[Stack (N, C, H, W)] * B -> images (B, N, C, H, W) float32, exposure (B, N) float64``.
+    ``[Stack (N, C, H, W)] * B -> images (B, N, C, H, W) float32 (uint8 for stacks read as codes), exposure
+    (B, N) float64``.
 
     Args:
         stacks: one or more stacks that agree in N, C, H and W.

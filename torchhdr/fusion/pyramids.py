@@ -124,8 +124,10 @@ _TAPS = (1.0, 4.0, 6.0, 4.0, 1.0)
 
 #: elements per chunk of rows in the workspace (no-autograd) path, per CPU thread (see :func:`_chunk_scale`): the
 #: chunk's temporaries stay in each core's cache (measured ~2x faster elementwise ops than on whole 1024x768 RGB
-#: levels; 2^17 per thread measured best on a 2-core Xeon with 2 MB of L2 per core, at 1 and 2 threads)
-_CHUNK_ELEMS = 1 << 17
+#: levels). On a 2-core Xeon with 2 MB of L2 per core, fuse_mertens 1024x768: 2^18 per thread 2-12% faster than
+#: 2^17 in 11 of 11 interleaved same-process comparisons (float32 and uint8 frames, 1 and 2 threads; 2026-12-13;
+#: 2^19 no better). The weight pass keeps its own chunk (``mertens._CHUNK_PIXELS``)
+_CHUNK_ELEMS = 1 << 18
 
 
 def _chunk_scale(device: torch.device) -> int:

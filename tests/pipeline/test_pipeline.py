@@ -144,6 +144,13 @@ def test_preset_override(tmp_path, monkeypatch):
             load_config("fuse_mertens", [bad])
     with pytest.raises(ConfigError, match="presets are resolved by load_config"):
         apply_overrides(BASE, ["steps.0.preset=opencv"])
+    # swapping a step's operator: op and whole args first, then the preset (for the new op), then single args
+    swap = ["steps.2.args.gamma=2.2", "steps.2.preset=drago_opencv", "steps.2.args={}", "steps.2.op=tonemap.drago2003"]
+    step = load_config("merge_debevec", swap)["steps"][2]
+    assert step["op"] == "tonemap.drago2003"
+    assert step["args"] == {"variant": "opencv", "gamma": 2.2, "saturation": 1.0, "bias": 0.85}
+    with pytest.raises(ConfigError, match="is for op 'tonemap.drago2003'"):
+        load_config("merge_debevec", ["steps.2.preset=drago_opencv"])  # still tonemap.reinhard2002
 
 
 def test_pipeline_equals_direct_calls_and_round_trips():

@@ -16,8 +16,10 @@ Schema::
 
 Argument precedence: op defaults < preset file < step ``args`` < ``--set`` overrides. An override
 ``steps.N.preset=NAME`` (e.g. ``--set steps.0.preset=opencv``) applies that preset to step N on top of the step's
-``args`` (the user's ``--set`` outranks the file), below the other ``--set`` overrides. Files are read with
-``yaml.safe_load``; YAML never names Python import paths.
+``args`` (the user's ``--set`` outranks the file), below the other ``--set`` overrides; overrides of a step's
+``op`` or of its whole ``args`` apply before it (``--set steps.2.op=tonemap.drago2003 --set steps.2.args={}
+--set steps.2.preset=drago_opencv`` swaps the operator). Files are read with ``yaml.safe_load``; YAML never names
+Python import paths.
 """
 
 from __future__ import annotations
@@ -98,20 +100,24 @@ def load_config(source: str | pathlib.Path | dict[str, Any], overrides: Iterable
     cfg = validate_config(cfg, where=where)
     cfg = resolve_presets(cfg, base=base, where=where)
     overrides = list(overrides)
-    presets = [o for o in overrides if _is_preset_override(o)]
+    presets = [o for o in overrides if _is_step_override(o, "preset")]
+    # a step's op and its whole args mapping first: a preset given with them applies to the new op, over them
+    ops = [o for o in overrides if _is_step_override(o, "op") or _is_step_override(o, "args")]
+    cfg = apply_overrides(cfg, ops)
     for text in presets:  # --set steps.N.preset=NAME: over the step's args, under the other overrides
         parts, name = _parse_override(text)
         step = cfg["steps"][_index(cfg["steps"], parts[1], text)]
         if not isinstance(name, str):
             raise ConfigError(f"override {text!r}: a preset is a name or path, got {name!r}")
         step["args"] = {**step["args"], **_preset_args(step["op"], name, pathlib.Path.cwd(), where)}
-    cfg = apply_overrides(cfg, [o for o in overrides if o not in presets])
+    cfg = apply_overrides(cfg, [o for o in overrides if o not in presets and o not in ops])
     return validate_config(cfg, where=where)
 
 
-def _is_preset_override(text: str) -> bool:
+def _is_step_override(text: str, field: str) -> bool:
+    """Whether ``text`` is ``steps.N.<field>=...``."""
     key = text.split("=", 1)[0].strip().split(".")
-    return len(key) == 3 and key[0] == "steps" and key[2] == "preset"
+    return len(key) == 3 and key[0] == "steps" and key[2] == field
 
 
 def validate_config(cfg: Any, *, where: str = "config") -> dict[str, Any]:
@@ -220,7 +226,7 @@ def apply_overrides(cfg: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     cfg = copy.deepcopy(cfg)
     for text in overrides:
         parts, value = _parse_override(text)
-        if _is_preset_override(text):
+        if _is_step_override(text, "preset"):
             raise ConfigError(f"override {text!r}: presets are resolved by load_config (Pipeline.from_config, "
                               "torchhdr run --set); apply_overrides takes argument values only")
         node: Any = cfg

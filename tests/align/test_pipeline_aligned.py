@@ -34,7 +34,8 @@ def test_fuse_mertens_aligned_pipeline_recovers_the_shifts_and_beats_unaligned_f
     """configs/pipelines/fuse_mertens_aligned.yaml (no exposure times): MTB finds the true shifts, and the fusion of
     the warped frames (shifted-in pixels masked) is much closer to the fusion of the same scene shot without
     shake than fusing the shaken frames is (inside the frames' common region; the masked border still reaches the
-    interior through the coarse pyramid levels, so the aligned result is not identical)."""
+    interior through the coarse pyramid levels, so the aligned result is not identical; masked pixels hold the
+    mean of the valid frames, not the warp's black: measured 0.19x of the shaken error, 0.29x with black)."""
     from torchhdr.fusion import fuse_mertens
 
     shifts = torch.tensor([[[9, -6], [0, 0], [-7, 11]]])
@@ -52,6 +53,6 @@ def test_fuse_mertens_aligned_pipeline_recovers_the_shifts_and_beats_unaligned_f
     inner = (slice(None), slice(None), slice(12, -12), slice(12, -12))
     err_aligned = float((ldr - ref)[inner].abs().mean())
     err_shaken = float((fuse_mertens(s.images) - ref)[inner].abs().mean())
-    assert err_aligned < 0.4 * err_shaken, (err_aligned, err_shaken)
+    assert err_aligned < 0.25 * err_shaken, (err_aligned, err_shaken)
     cropped = Pipeline.from_config("fuse_mertens_aligned", ["steps.1.args.crop=true"])({"images": s.images})
     assert cropped["ldr"].shape == (1, 3, 96 - 6 - 11, 128 - 9 - 7)

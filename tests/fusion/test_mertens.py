@@ -72,10 +72,15 @@ def test_weights_normalised_and_masks_zero_them(stack, device, dtype):
     total = wm.sum(dim=1)
     assert torch.allclose(total[some], torch.ones_like(total[some]), atol=1e-6)
     assert bool((total[~some] == 0).all())
-    # where frames are valid, the weights are the unmasked ones renormalised over the valid frames
-    ren = torch.where(mask, w, torch.zeros_like(w))
+    # masked values are never read: where frames are valid, the weights are those of the stack whose masked pixels
+    # hold the mean of the frames valid there, renormalised over the valid frames, whatever the masked pixels hold
+    mf = mask.to(dtype)
+    filled = torch.where(mask, x, (x * mf).sum(dim=1, keepdim=True) / mf.sum(dim=1, keepdim=True).clamp_min(1))
+    ren = torch.where(mask, mertens_weights(filled), torch.zeros_like(w))
     ren = ren / ren.sum(dim=1, keepdim=True).clamp_min(1e-30)
     assert torch.allclose(wm, ren, atol=1e-5)
+    junk = torch.where(mask, x, torch.rand(x.shape, generator=torch.Generator().manual_seed(6)).to(device, dtype))
+    assert torch.equal(mertens_weights(junk, mask), wm)
 
 
 @pytest.mark.parametrize(
@@ -182,6 +187,11 @@ def test_differentiable():
     x = torch.rand(1, 2, 3, 8, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(8))
     x = (0.1 + 0.8 * x).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda t: fuse_mertens(t, levels=2, clip=False), (x,))
+    m = torch.ones(1, 2, 1, 8, 6, dtype=torch.bool)
+    m[:, 0, :, :, :2] = False
+    assert torch.autograd.gradcheck(lambda t: fuse_mertens(t, m, levels=2, clip=False), (x,))
+    grad = torch.autograd.grad(fuse_mertens(x, m, levels=2, clip=False).sum(), x)[0]
+    assert bool((grad[:, 0, :, :, :2] == 0).all())  # masked values are never read
 
 
 def test_module_equals_function_and_config(stack):
@@ -322,6 +332,35 @@ def test_uint8_codes_equal_their_float_frames(kw, h, w, device):
     # and the z / 255 frames of the default float convention differ from OpenCV's levels by float32 rounding only
     if kw is OPENCV:
         assert float((fuse_mertens(z / 255.0, **kw) - fuse_mertens(z, **kw)).abs().max()) <= 1e-6
+
+
+@pytest.mark.parametrize("kw", [{}, OPENCV], ids=["paper", "opencv"])
+@pytest.mark.parametrize("h,w", [(40, 50), (200, 330)], ids=["small", "one-pass"])
+def test_masked_values_are_never_read(kw, h, w, device):
+    """Masked pixels are replaced by the mean of the frames valid there before anything reads them: the fused
+    image and the weights are bit-identical whatever the masked pixels hold (a warp's black border or noise),
+    for pixel and per-channel masks and uint8 codes; the input is not modified."""
+    g = torch.Generator().manual_seed(h + 3 * w)
+    z = torch.randint(0, 256, (2, 3, 3, h, w), generator=g, dtype=torch.uint8)
+    mask = torch.ones(2, 3, 1, h, w, dtype=torch.bool)
+    mask[:, 0, :, :, : w // 5] = False  # a shifted-in border
+    mask[:, 2, :, h // 2 :, :] &= torch.rand(2, 1, h - h // 2, w, generator=g) > 0.3  # scattered holes
+    per_channel = mask.expand(2, 3, 3, h, w).clone()
+    per_channel[:, 1, 1, :5, :5] = False  # one channel invalid: the whole pixel is
+    wkw = {k: v for k, v in kw.items() if k not in ("levels", "clip")}
+    for m in (mask, per_channel):
+        m_px = (m.all(dim=2, keepdim=True) if m.shape[2] > 1 else m).to(device)
+        m = m.to(device)
+        for frames in (z.to(device), (z.float() / 255.0).to(device)):
+            other = torch.where(m_px, frames, torch.zeros_like(frames))  # black where masked
+            noisy = torch.where(m_px, frames, torch.full_like(frames, 255 if frames.dtype == torch.uint8 else 1))
+            before = frames.clone()
+            out = fuse_mertens(frames, m, **kw)
+            assert torch.equal(frames, before)
+            assert torch.equal(fuse_mertens(other, m, **kw), out) and torch.equal(fuse_mertens(noisy, m, **kw), out)
+            wm = mertens_weights(frames, m, **wkw)
+            assert torch.equal(mertens_weights(other, m, **wkw), wm)
+            assert bool((wm[~m_px] == 0).all())
 
 
 def test_one_pass_path_rejects_bad_values_anywhere(monkeypatch):

@@ -74,7 +74,8 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
 
     spec = get_op(name)
     assert spec.inputs == ("images",)
-    x = synthetic_stack(height=40, width=56, shifts=[[2, -1], [0, 0], [-3, 1]], generator=torch.Generator().manual_seed(5)).images
+    shifts = [[2, -1], [0, 0], [-3, 1]]
+    x = synthetic_stack(height=40, width=56, shifts=shifts, generator=torch.Generator().manual_seed(5)).images
     z = x.mul(255.0).round_().to(torch.uint8)
     op = build_op(name)
     with torch.inference_mode():

@@ -322,7 +322,8 @@ def test_run_fuse_mertens_opencv_preset_on_real_frames_matches_cv2(data_dir, tmp
     if not scene.is_dir():
         pytest.skip(f"real test data missing: {scene}")
     out = tmp_path / "out"
-    assert main(["run", "fuse_mertens", str(scene), "--out", str(out), "--quiet", "--set", "steps.0.preset=opencv"]) == 0
+    rc = main(["run", "fuse_mertens", str(scene), "--out", str(out), "--quiet", "--set", "steps.0.preset=opencv"])
+    assert rc == 0
     ref = cv2.createMergeMertens().process([cv2.imread(str(f)) for f in sorted(scene.glob("*.jpg"))])
     ref = torch.from_numpy(np.ascontiguousarray(ref[..., ::-1])).permute(2, 0, 1).clamp(0, 1)
     ours = read_image(out / "SeaRock.png")

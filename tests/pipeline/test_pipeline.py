@@ -129,7 +129,8 @@ def test_preset_override(tmp_path, monkeypatch):
     assert shipped["exposedness"] == 1.0 and shipped["clip"] is True  # the file restates defaults the preset changes
     loaded = load_config("fuse_mertens", ["steps.0.preset=opencv"])
     assert loaded["steps"][0]["args"] == {**shipped, **opencv} and "preset" not in loaded["steps"][0]
-    for order in (["steps.0.args.clip=true", "steps.0.preset=opencv"], ["steps.0.preset=opencv", "steps.0.args.clip=true"]):
+    clip_then_preset = ["steps.0.args.clip=true", "steps.0.preset=opencv"]
+    for order in (clip_then_preset, clip_then_preset[::-1]):
         args = load_config("fuse_mertens", order)["steps"][0]["args"]
         assert args["clip"] is True and args["exposedness"] == 0.0 and args["arithmetic"] == "opencv"
     fused = Pipeline.from_config("fuse_mertens", ["steps.0.preset=opencv"])

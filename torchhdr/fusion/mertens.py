@@ -678,9 +678,9 @@ def fuse_mertens(
         mask: optional bool ``(B, N, 1, H, W)``, True = valid (e.g. from align.warp); invalid pixels get weight 0
             and are replaced by the mean of the frames valid there before the weights and the pyramids, so the
             result does not depend on their values (otherwise, e.g., a warp's black border would reach the valid
-            pixels through the contrast measure and every coarser pyramid level; measured on warped shaken stacks:
-            25-36% lower mean error against the fusion of the unshaken scene, three seeded stacks). That costs one float copy of the
-            stack when something is masked.
+            pixels through the contrast measure and every coarser pyramid level; measured on three warped shaken
+            stacks: 25-36% lower mean error against the fusion of the unshaken scene). That costs one float copy
+            of the stack when something is masked.
         contrast, saturation, exposedness: exponents (>= 0) of the three quality measures.
         sigma: width of the well-exposedness Gaussian (> 0).
         grey: grey conversion of the contrast measure (see :func:`mertens_weights`).

@@ -189,7 +189,9 @@ def _preset_args(op: str, name: str, base: pathlib.Path, where: str) -> dict[str
     path = next((p for p in candidates if p.is_file()), None)
     if path is None:
         avail = sorted(p.stem for p in (CONFIG_DIR / "ops" / area).glob("*.yaml"))
-        raise ConfigError(f"{where} ({op}): preset {name!r} not found; presets for '{area}': {', '.join(avail) or 'none'}")
+        raise ConfigError(
+            f"{where} ({op}): preset {name!r} not found; presets for '{area}': {', '.join(avail) or 'none'}"
+        )
     preset = _read_yaml(path, "preset")
     if isinstance(preset, dict) and set(preset) <= {"op", "args", "description"} and "args" in preset:
         if "op" in preset and preset["op"] != op:

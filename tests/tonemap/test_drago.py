@@ -118,3 +118,35 @@ def test_opencv_preset_builds_the_parity_variant(data_dir):
     op = build_op(preset["op"], preset["args"])
     x = _exr(data_dir, EXR[0])[None]
     torch.testing.assert_close(op(x), tonemap_drago2003(x, variant="opencv", gamma=1.0), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("channels", [3, 1])
+def test_opencv_variant_gradcheck(generator, channels):
+    """The ``opencv`` variant is differentiable (whole images, out of place, when the input requires grad); at
+    gamma 1 / saturation 1 (the ``drago_opencv`` preset) also at the image minimum, which maps to exactly 0."""
+    x = (torch.rand(2, channels, 3, 3, generator=generator, dtype=torch.float64) * 5 + 0.1).requires_grad_(True)
+    for kw in ({}, {"temporal": 2}, {"bias": 0.5}):
+        assert torch.autograd.gradcheck(lambda t, kw=kw: tonemap_drago2003(t, variant="opencv", gamma=1.0, **kw), (x,))
+
+
+@pytest.mark.parametrize("channels", [3, 1])
+def test_opencv_variant_autograd_path_matches_the_blocked_path(generator, monkeypatch, channels):
+    x = torch.rand(3, channels, 37, 45, generator=generator) ** 5 * 1e3
+    x[1] *= 1e-3
+    for kw in ({"gamma": 1.0}, {"gamma": 2.2, "saturation": 0.8}, {"gamma": None, "bias": 0.05}, {"temporal": 2}):
+        with monkeypatch.context() as m:
+            m.setattr(_common, "_CPU_BLOCK", channels * 45 * 5)  # several blocks
+            fast = tonemap_drago2003(x, variant="opencv", **kw)
+        slow = tonemap_drago2003(x.clone().requires_grad_(True), variant="opencv", **kw)
+        assert slow.requires_grad
+        torch.testing.assert_close(slow.detach(), fast, rtol=0, atol=3e-6)
+
+
+def test_gradient_finite_at_black_pixels(generator):
+    x = torch.rand(2, 3, 4, 4, generator=generator, dtype=torch.float64) * 5 + 0.1
+    x[0, :, 1, 2] = 0.0  # a black pixel (u = 0: the power's slope is infinite there, the map's is not)
+    x[1, :, 0, 0] = x[1].amin()  # the opencv variant's minimum in every channel: grey 0 there
+    for variant in ("paper", "opencv"):
+        t = x.clone().requires_grad_(True)
+        tonemap_drago2003(t, variant=variant, gamma=1.0).sum().backward()
+        assert bool(torch.isfinite(t.grad).all()), variant

@@ -108,11 +108,11 @@ def check_range(x: torch.Tensor, name: str, low: float | None = None, high: floa
     """Check ``low <= x <= high`` (either bound optional; skipped when value checks are off)."""
     if _VALUE_CHECKS and x.numel():
         if low is not None:
-            lo = float(x.min())
+            lo = float(x.detach().min())
             if lo < low:
                 raise ValueRangeError(f"{name}: expected values >= {low}, got minimum {lo:.6g}")
         if high is not None:
-            hi = float(x.max())
+            hi = float(x.detach().max())
             if hi > high:
                 raise ValueRangeError(f"{name}: expected values <= {high}, got maximum {hi:.6g}")
     return x

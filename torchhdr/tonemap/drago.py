@@ -40,11 +40,13 @@ def _check_args(bias, ld_max, saturation, gamma, variant, delta, temporal):
 
 
 def _log_den(u: torch.Tensor, p: float) -> torch.Tensor:
-    """``log(2 + 8 u^p)`` for u in [0, 1]; the power as exp(p log u) (several times faster than pow on CPU)."""
+    """``log(2 + 8 u^p)`` for u in [0, 1]; the power as exp(p log u) (several times faster than pow on CPU). With
+    autograd u is floored at ``tiny`` (same value): the map ``log(1 + m u) / log(2 + 8 u^p)`` has a finite slope at
+    u = 0, but autograd would form it as ``0 * inf`` from the power's slope."""
     if p == 0.0:
         return torch.full_like(u, math.log(10.0))
-    if torch.is_grad_enabled() and u.requires_grad:
-        return torch.log(torch.exp(torch.log(u) * p) * 8.0 + 2.0)
+    if torch.is_grad_enabled() and u.requires_grad:  # u > 0: at u = 0 the map's slope is finite, u^p's is not
+        return torch.log(torch.exp(torch.log(u.clamp_min(torch.finfo(u.dtype).tiny)) * p) * 8.0 + 2.0)
     return torch.log(torch.exp(torch.log(u).mul_(p)).mul_(8.0).add_(2.0))
 
 
@@ -117,6 +119,10 @@ def tonemap_drago2003(
     ``max(grey, 1e-4)``, no ``ld_max`` factor, and a final min-max stretch followed by ``x^(1 / gamma)``;
     ``ld_max`` and ``delta`` are unused. Unlike OpenCV, black pixels give 0, not NaN.
 
+    Both variants are differentiable (``opencv``: whole images, out of place, when ``radiance`` requires grad;
+    otherwise blocks of rows in place). With the ``opencv`` variant's gamma or saturation other than 1 the slope is
+    infinite at the image minimum, which the stretch maps to exactly 0 (``x^a``, ``a < 1``).
+
     Both variants clamp ``x / x_max`` at the peak of the curve (:func:`drago2003_peak`) so that the output is
     non-decreasing in luminance even for extreme dynamic ranges where the published curve turns down; elsewhere the
     result is the published formula.
@@ -170,6 +176,8 @@ def tonemap_drago2003(
     if variant_v == "opencv":
         if gamma_v == 1.0:
             gamma_v = None  # x^(1/1): skip the power
+        if torch.is_grad_enabled() and radiance.requires_grad:
+            return _drago_opencv_autograd(radiance, bias_v, sat_v, gamma_v, temporal_v)
         return _drago_opencv(radiance, ldr, bias_v, sat_v, gamma_v, temporal_v)
     dt = accum_dtype(radiance.dtype)
     dev = radiance.device
@@ -209,8 +217,41 @@ def tonemap_drago2003(
     return ldr
 
 
+def _drago_opencv_autograd(radiance, bias, saturation, gamma, temporal):
+    """The ``opencv`` variant on whole images, out of place (autograd); the same formulas as :func:`_drago_opencv`
+    (which is the same computation in blocks, in place, without autograd)."""
+    b, c = radiance.shape[:2]
+    dt = accum_dtype(radiance.dtype)
+    x = radiance.to(dt)
+    p = math.log(bias) / math.log(0.5)
+    mn, mx = x.amin(dim=(1, 2, 3), keepdim=True), x.amax(dim=(1, 2, 3), keepdim=True)
+    stretch = (mx.detach().double() - mn.detach().double()) > _DBL_EPS
+    rng = torch.where(stretch, mx - mn, torch.ones_like(mx))
+    off = torch.where(stretch, mn, torch.zeros_like(mn))
+    xo = x - off
+    grey = xo if c == 1 else sum(wt * xo[:, i : i + 1] for i, wt in enumerate(_OPENCV_GREY))  # unstretched
+    k = 1.0 / rng
+    logs = torch.log(torch.maximum(grey, _OPENCV_LOG_FLOOR / k)).mean(dim=(1, 2, 3), keepdim=True)
+    mean = smooth_log_average(torch.exp(logs + torch.log(k)).flatten(), temporal=temporal).view(b, 1, 1, 1)
+    gpmax = grey.amax(dim=(1, 2, 3), keepdim=True)
+    gmax = gpmax * k / mean
+    tpk = drago2003_peak(gmax.detach().flatten(), bias=bias).to(dt).view(b, 1, 1, 1)
+    u = torch.minimum(grey / torch.where(gpmax > 0, gpmax, torch.ones_like(gpmax)), tpk)
+    mp = torch.log(1.0 + u * gmax) / _log_den(u, p)
+    if c == 1:
+        out, const = mp, torch.ones_like(mean)
+    else:
+        lo = grey.clamp_min(torch.finfo(dt).tiny)
+        ratio = xo / lo
+        out = (ratio if saturation == 1.0 else ratio.pow(saturation)) * mp
+        const = mean if saturation == 1.0 else mean.pow(saturation)
+    hi = out.amax(dim=(1, 2, 3), keepdim=True)
+    k2 = torch.where(stretch & (hi.detach() * const.detach() > _DBL_EPS), 1.0 / hi.clamp_min(1e-300), const)
+    return encode_display((out * k2).clamp(0.0, 1.0), gamma).to(radiance.dtype)
+
+
 def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
-    """The ``opencv`` variant (see :func:`tonemap_drago2003`); writes into ``ldr``."""
+    """The ``opencv`` variant (see :func:`tonemap_drago2003`); writes into ``ldr``, no autograd."""
     b, c, h, w = radiance.shape
     dt = accum_dtype(radiance.dtype)
     dev = radiance.device
@@ -229,66 +270,68 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
     stretch = rng > _DBL_EPS
     k = torch.where(stretch, 1.0 / torch.where(stretch, rng, torch.ones_like(rng)), torch.ones_like(rng))
     off = torch.where(stretch, mn.to(f64), torch.zeros_like(rng))
-    k_c, off_c = k.to(dt).view(b, 1, 1, 1), off.to(dt).view(b, 1, 1, 1)
-    wk_c = [(k * wt).to(dt).view(b, 1, 1, 1) for wt in _OPENCV_GREY]
-    koff_c = (k * off).to(dt).view(b, 1, 1, 1)
-    # 2. grey of the stretched image, and the log-average of max(grey, 1e-4)
+    off_c = off.to(dt).view(b, 1, 1, 1)
+    # 2. grey of the image less its minimum, g' = sum_c w_c (x_c - off) (sum w = 1), kept unstretched: the
+    # stretched grey is k g'. The log-average of max(k g', 1e-4) as the mean of log(max(g', 1e-4 / k)) + log k.
     grey = torch.empty((b, 1, h, w), dtype=dt, device=dev)
+    floor_c = (_OPENCV_LOG_FLOOR / k).to(dt).view(b, 1, 1, 1)
     logsum = torch.zeros(b, dtype=f64, device=dev)
     for r0, r1 in row_blocks(radiance, b * c * w):
         x = radiance[:, :, r0:r1].to(dt)
         g = grey[:, :, r0:r1]
-        if c == 3:  # grey of the stretched image: sum_c w_c k (x_c - off) = sum_c (w_c k) x_c - k off (sum w = 1)
-            torch.mul(x[:, 0:1], wk_c[0], out=g).addcmul_(x[:, 1:2], wk_c[1]).addcmul_(x[:, 2:3], wk_c[2])
-            g.sub_(koff_c)
+        if c == 3:
+            torch.mul(x[:, 0:1], _OPENCV_GREY[0], out=g).add_(x[:, 1:2], alpha=_OPENCV_GREY[1])
+            g.add_(x[:, 2:3], alpha=_OPENCV_GREY[2]).sub_(off_c)
         else:
-            g.copy_(x).sub_(off_c).mul_(k_c)
-        logsum += torch.log(g.clamp_min(_OPENCV_LOG_FLOOR)).sum(dim=(1, 2, 3)).to(f64)  # (pairwise block sums)
-    mean = torch.exp(logsum / (h * w))
+            torch.sub(x, off_c, out=g)
+        logsum += torch.log(torch.maximum(g, floor_c)).sum(dim=(1, 2, 3)).to(f64)  # (pairwise block sums)
+    mean = torch.exp(logsum / (h * w) + torch.log(k))
     mean = smooth_log_average(mean, temporal=temporal)
-    gmax = grey.amax(dim=(1, 2, 3)).to(f64) / mean  # max of grey / mean
+    gpmax = grey.amax(dim=(1, 2, 3)).to(f64)
+    gmax = gpmax * k / mean  # max of the stretched grey / mean
     tpk = drago2003_peak(gmax, bias=bias)
-    inv_gmax = torch.where(gmax > 0, 1.0 / gmax.clamp_min(1e-300), torch.zeros_like(gmax))
-    inv_gmaxg_c = (inv_gmax / mean).to(dt).view(b, 1, 1, 1)  # grey -> g / gmax
-    kmean_c = (k * mean).to(dt).view(b, 1, 1, 1)
+    clamp_peak = not bool((tpk >= 1.0).all())  # the usual case: the curve rises to the brightest pixel
+    big = torch.finfo(dt).max  # (constant subnormal images: keep the per-image factors finite in dt)
+    su_c = torch.where(gpmax > 0, 1.0 / gpmax.clamp_min(1e-300), torch.zeros_like(gpmax))  # g' -> u = g / gmax
+    su_c = su_c.clamp_max(big).to(dt).view(b, 1, 1, 1)
     one = torch.ones((), dtype=dt, device=dev)
     tpk_c, gmax_c = tpk.to(dt).view(b, 1, 1, 1), gmax.to(dt).view(b, 1, 1, 1)
     tiny = torch.finfo(dt).tiny
-    # 3. map = log(g + 1) / log(2 + 8 (g / gmax)^p) and the per-pixel factor q with out_c = (x_c - off)^s q,
-    # (img / g)^s map = (x - off)^s (k mean / grey)^s map; q overwrites grey. Only the maximum of the output is
-    # needed before writing it: the brightest channel times q. The minimum is 0: some channel of some pixel is the
-    # image minimum, where img = 0 (and img >= 0 everywhere); when the image is constant nothing is stretched
-    # (as in OpenCV) and the output is left as it is.
+    # 3. map = log(g + 1) / log(2 + 8 u^p), u = g / gmax (clamped at the peak); OpenCV's output before its final
+    # stretch is (img / g)^s map = (x - off)^s (k mean / (k g'))^s map. The per-image constant mean^s goes into the
+    # final stretch (a factor that the stretch normalises), so the unstretched output (x - off)^s map / g'^s (the
+    # colour ratio is at most 1 / min_c w_c, nothing overflows) is written into the output (or a work-dtype buffer)
+    # while its maximum is taken. Its minimum is 0: some channel of some pixel is the image minimum, where x = off.
+    # When the image is constant nothing is stretched (as in OpenCV) and the constant goes back in (grey images:
+    # the map is the output).
+    const = torch.ones_like(mean) if c == 1 else (mean if saturation == 1.0 else mean.pow(saturation))
+    direct = ldr.dtype == dt
+    raw = ldr if direct else torch.empty(ldr.shape, dtype=dt, device=dev)
     hi = torch.zeros((b,), dtype=f64, device=dev)
     for r0, r1 in row_blocks(radiance, b * c * w):
-        grey_blk = grey[:, :, r0:r1]
-        u = torch.minimum(grey_blk * inv_gmaxg_c, tpk_c)  # g / gmax, with g = grey / mean
-        mp = torch.log(torch.addcmul(one, u, gmax_c)).div_(_log_den(u, p))  # log(g + 1) / log(2 + 8 u^p)
+        g = grey[:, :, r0:r1]
+        u = torch.mul(g, su_c)
+        if clamp_peak:
+            u = u.clamp_max_(tpk_c)
+        mp = torch.log(torch.addcmul(one, u, gmax_c))  # log(g + 1) / log(2 + 8 u^p)
+        den = _log_den(u, p)
+        out = raw[:, :, r0:r1]
         if c == 1:
-            q = mp  # img / g = mean for grey: a constant the final stretch removes
-            top = q
+            torch.div(mp, den, out=out)
         else:
-            rad = radiance[:, :, r0:r1]
-            ratio = kmean_c / grey_blk.clamp_min(tiny)  # 0 in every channel where grey = 0 (x = off there)
-            q = (ratio if saturation == 1.0 else ratio.pow_(saturation)).mul_(mp)
-            brightest = torch.maximum(torch.maximum(rad[:, 0:1], rad[:, 1:2]), rad[:, 2:3]).to(dt).sub_(off_c)
-            top = (brightest if saturation == 1.0 else brightest.pow_(saturation)).mul_(q)
-        hi = torch.maximum(hi, top.amax(dim=(1, 2, 3)).to(f64))
-        grey_blk.copy_(q)
-    # 4. final min-max stretch and power-law gamma, written once into the output
-    k2 = torch.where(stretch & (hi > _DBL_EPS), 1.0 / hi.clamp_min(_DBL_EPS), torch.ones_like(hi))
-    k2_c = k2.to(dt).view(b, 1, 1, 1)
-    direct = ldr.dtype == dt and gamma is None
+            lo = g.clamp_min_(tiny)  # 0 in every channel where g' = 0 (x = off there): the map is 0 there
+            q = mp.div_(den.mul_(lo) if saturation == 1.0 else den.mul_(torch.exp(torch.log(lo).mul_(saturation))))
+            x = torch.sub(radiance[:, :, r0:r1], off_c, out=out) if radiance.dtype == dt else (
+                out.copy_(radiance[:, :, r0:r1]).sub_(off_c))
+            (x if saturation == 1.0 else x.pow_(saturation)).mul_(q)
+        hi = torch.maximum(hi, out.amax(dim=(1, 2, 3)).to(f64))
+    # 4. final min-max stretch and power-law gamma, in place
+    hic = hi * const
+    k2 = torch.where(stretch & (hic > _DBL_EPS), 1.0 / hi.clamp_min(1e-300), const)
+    k2_c = k2.clamp_max(big).to(dt).view(b, 1, 1, 1)
     for r0, r1 in row_blocks(radiance, b * c * w):
-        q = grey[:, :, r0:r1] * k2_c
-        if c == 1:
-            out = q
-        else:
-            rad = radiance[:, :, r0:r1].to(dt)
-            x = torch.sub(rad, off_c, out=ldr[:, :, r0:r1]) if direct else rad - off_c
-            out = (x if saturation == 1.0 else x.pow_(saturation)).mul_(q)
-        out = out.clamp_(0.0, 1.0)
-        if c == 1 or not direct:
+        out = raw[:, :, r0:r1].mul_(k2_c).clamp_(0.0, 1.0)
+        if gamma is not None or not direct:
             ldr[:, :, r0:r1] = encode_display(out, gamma)
     return ldr
 

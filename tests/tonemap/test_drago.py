@@ -150,3 +150,16 @@ def test_gradient_finite_at_black_pixels(generator):
         t = x.clone().requires_grad_(True)
         tonemap_drago2003(t, variant=variant, gamma=1.0).sum().backward()
         assert bool(torch.isfinite(t.grad).all()), variant
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_opencv_variant_output_spans_exactly_zero_to_one(generator, dtype):
+    """The final stretch needs no clamp: the output's minimum is exactly 0 and its maximum is within a few ulp of 1
+    and never above it, for every image of a batch of very different ranges."""
+    scale = torch.logspace(-12, 30, 6, dtype=dtype).view(6, 1, 1, 1)  # ranges > DBL_EPSILON: OpenCV stretches
+    x = (torch.rand(6, 3, 23, 31, generator=generator, dtype=dtype) ** 6 + 0.01) * scale  # min > 0 everywhere
+    for kw in ({}, {"bias": 0.3}, {"saturation": 1.4}):
+        out = tonemap_drago2003(x, variant="opencv", gamma=1.0, **kw)
+        assert bool((out.amin(dim=(1, 2, 3)) == 0).all())
+        top = out.amax(dim=(1, 2, 3))
+        assert bool((top <= 1).all()) and bool((top >= 1 - 8 * torch.finfo(dtype).eps).all()), top

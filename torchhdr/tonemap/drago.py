@@ -299,7 +299,7 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
     tiny = torch.finfo(dt).tiny
     # 3. map = log(g + 1) / log(2 + 8 u^p), u = g / gmax (clamped at the peak); OpenCV's output before its final
     # stretch is (img / g)^s map = (x - off)^s (k mean / (k g'))^s map. The per-image constant mean^s goes into the
-    # final stretch (a factor that the stretch normalises), so the unstretched output (x - off)^s map / g'^s (the
+    # final stretch (a factor that the stretch normalises), so the unstretched output ((x - off) / g')^s map (the
     # colour ratio is at most 1 / min_c w_c, nothing overflows) is written into the output (or a work-dtype buffer)
     # while its maximum is taken. Its minimum is 0: some channel of some pixel is the image minimum, where x = off.
     # When the image is constant nothing is stretched (as in OpenCV) and the constant goes back in (grey images:
@@ -320,17 +320,26 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
             torch.div(mp, den, out=out)
         else:
             lo = g.clamp_min_(tiny)  # 0 in every channel where g' = 0 (x = off there): the map is 0 there
-            q = mp.div_(den.mul_(lo) if saturation == 1.0 else den.mul_(torch.exp(torch.log(lo).mul_(saturation))))
             x = torch.sub(radiance[:, :, r0:r1], off_c, out=out) if radiance.dtype == dt else (
                 out.copy_(radiance[:, :, r0:r1]).sub_(off_c))
-            (x if saturation == 1.0 else x.pow_(saturation)).mul_(q)
+            if saturation == 1.0:
+                x.mul_(mp.div_(den.mul_(lo)))
+            else:  # the colour ratio first (at most 1 / min_c w_c), then its power exp(s log r): no overflow
+                x.div_(lo).log_().mul_(saturation).exp_().mul_(mp.div_(den))
         hi = torch.maximum(hi, out.amax(dim=(1, 2, 3)).to(f64))
-    # 4. final min-max stretch and power-law gamma, in place
-    hic = hi * const
-    k2 = torch.where(stretch & (hic > _DBL_EPS), 1.0 / hi.clamp_min(1e-300), const)
-    k2_c = k2.clamp_max(big).to(dt).view(b, 1, 1, 1)
+    # 4. final min-max stretch and power-law gamma, in place. The unstretched output is >= 0 (x >= off exactly,
+    # q >= 0) and at most hi, so with the stretch factor rounded down to at most 1 / hi every product rounds into
+    # [0, 1]: no clamp is needed where the image is stretched (a constant image keeps OpenCV's unstretched value,
+    # clamped).
+    scaled = stretch & (hi * const > _DBL_EPS)
+    k2 = torch.where(scaled, 1.0 / hi.clamp_min(1e-300), const).clamp_max(big).to(dt)
+    k2 = torch.where(scaled, torch.nextafter(k2, torch.zeros_like(k2)), k2)
+    k2_c = k2.view(b, 1, 1, 1)
+    clamp = not bool(scaled.all())
     for r0, r1 in row_blocks(radiance, b * c * w):
-        out = raw[:, :, r0:r1].mul_(k2_c).clamp_(0.0, 1.0)
+        out = raw[:, :, r0:r1].mul_(k2_c)
+        if clamp:
+            out.clamp_(0.0, 1.0)
         if gamma is not None or not direct:
             ldr[:, :, r0:r1] = encode_display(out, gamma)
     return ldr

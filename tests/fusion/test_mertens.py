@@ -90,8 +90,9 @@ def test_weights_normalised_and_masks_zero_them(stack, device, dtype):
 )
 def test_fast_weights_equal_the_autograd_path(kw, device, monkeypatch):
     """Without autograd the weights run in reused buffers (the opencv grey as two fused float32 adds where ATen's
-    add is a fused multiply-add, sqrt with exact zeros masked out): bit-identical to the autograd path, grey and
-    clipped pixels (exact-zero saturation and contrast) included, and so is the float64 route for the grey."""
+    add is a fused multiply-add, the saturation floored at tiny before its sqrt, the last product fused with
+    + eps): bit-identical to the autograd path, grey and clipped pixels (exact-zero saturation and contrast)
+    included, and so is the float64 route for the grey."""
     from torchhdr.fusion import mertens as mod
 
     g = torch.Generator().manual_seed(12)
@@ -192,6 +193,18 @@ def test_differentiable():
     assert torch.autograd.gradcheck(lambda t: fuse_mertens(t, m, levels=2, clip=False), (x,))
     grad = torch.autograd.grad(fuse_mertens(x, m, levels=2, clip=False).sum(), x)[0]
     assert bool((grad[:, 0, :, :, :2] == 0).all())  # masked values are never read
+
+
+@pytest.mark.parametrize("kw", [{}, OPENCV], ids=["paper", "opencv"])
+def test_gradient_finite_at_grey_pixels(kw):
+    """Grey pixels (R = G = B) have exactly zero saturation, where sqrt's slope is infinite: the floor at tiny
+    keeps the gradient finite (it was NaN)."""
+    g = torch.Generator().manual_seed(3)
+    x = (torch.rand(1, 3, 3, 10, 12, generator=g) * 255).round() / 255
+    x[..., :5, :6] = x[..., :1, :5, :6]
+    x.requires_grad_(True)
+    grad = torch.autograd.grad(fuse_mertens(x, **kw).sum(), x)[0]
+    assert bool(torch.isfinite(grad).all())
 
 
 def test_module_equals_function_and_config(stack):

@@ -179,7 +179,7 @@ def _rows(x: torch.Tensor, r0: int, r1: int) -> torch.Tensor:
 def _chunk_weight(
     xh: torch.Tensor, wc: float, ws: float, we: float, sigma: float, gw: tuple[float, float, float], opencv: bool
 ) -> torch.Tensor:
-    """Unnormalised weight ``(B, 1, R, W)`` of a chunk of rows ``xh`` ``(B, C, R + 2, W)`` (one halo row above and
+    """Unnormalised weight plus eps ``(B, 1, R, W)`` of a chunk of rows ``xh`` ``(B, C, R + 2, W)`` (one halo row above and
     below; work dtype, float32 for ``opencv``).
 
     ``opencv`` replays cv2.MergeMertens' float32 operation order. Where a measure is zero in exact arithmetic (flat
@@ -187,13 +187,18 @@ def _chunk_weight(
     normalised weights follow the noise; the same order gives the same noise: 8-bit levels times float32(1/255),
     grey ``fma(R, w_R, fma(B, w_B, G w_G))`` (its SIMD ``cvtColor``), Laplacian
     ``(((up + left) - 4 centre) + right) + down`` (``filter2D`` over the kernel's non-zero taps), mean
-    ``((B + G) + R) * float32(1/3)``, saturation ``sqrt(((dB^2 + dG^2) + dR^2))``."""
+    ``((B + G) + R) * float32(1/3)``, saturation ``sqrt(((dB^2 + dG^2) + dR^2))``.
+
+    Both paths (this one and :func:`_chunk_weight_into`) take the square root of the saturation floored at the
+    dtype's ``tiny`` (exact zeros, i.e. grey pixels: ATen's CPU sqrt measured ~9x slower on zeros, and its slope
+    is infinite there, which gave NaN gradients; the floor adds at most ``1e-19`` to a weight that carries
+    ``+ 1e-12``) and form the last product together with the ``+ 1e-12`` (one ``addcmul``). Returns ``W + eps``."""
     ip = not (torch.is_grad_enabled() and xh.requires_grad)  # in place only where autograd does not need inputs
     if opencv:
         xh = opencv_levels(xh)
     b, c, rr, w = xh.shape
     xi = xh[..., 1:-1, :]
-    wt = None
+    factors = []
     if wc != 0.0:
         gp = xh.new_empty(b, 1, rr, w + 2)
         gi = gp[..., 1 : w + 1]
@@ -216,7 +221,7 @@ def _chunk_weight(
         lap.add_(gp[..., 1:-1, 1:-1], alpha=-4.0).add_(gp[..., 1:-1, 2:]).add_(gp[..., 2:, 1:-1])
         del gp, gi
         lap = lap.abs_() if ip else lap.abs()
-        wt = lap if wc == 1.0 else (lap.pow_(wc) if ip else lap.pow(wc))
+        factors.append(lap if wc == 1.0 else (lap.pow_(wc) if ip else lap.pow(wc)))
     if ws != 0.0 and c == 3:
         if opencv:
             red, green, blue = xi[:, 0:1], xi[:, 1:2], xi[:, 2:3]
@@ -231,19 +236,26 @@ def _chunk_weight(
             d = xi - xi.mean(dim=1, keepdim=True)
             d = d.square_() if ip else d.square()
             sat = d.mean(dim=1, keepdim=True)
-        sat = sat.sqrt_() if ip else sat.sqrt()
+        tiny = torch.finfo(sat.dtype).tiny  # see _chunk_weight_into
+        sat = sat.clamp_min_(tiny).sqrt_() if ip else sat.clamp_min(tiny).sqrt()
         if ws != 1.0:
             sat = sat.pow_(ws) if ip else sat.pow(ws)
-        wt = sat if wt is None else wt.mul_(sat)
+        factors.append(sat)
     if we != 0.0:
         d = xi - 0.5
         d = d.square_() if ip else d.square()
         e = d.sum(dim=1, keepdim=True).mul_(-we / (2.0 * sigma * sigma))
         e = e.exp_() if ip else e.exp()  # prod_c exp(-(x_c - 0.5)^2 / (2 sigma^2)) ^ we
-        wt = e if wt is None else wt.mul_(e)
-    if wt is None:
-        wt = torch.ones_like(xi[:, :1])
-    return wt
+        factors.append(e)
+    eps = torch.tensor(_EPS, dtype=xi.dtype, device=xi.device)
+    if not factors:
+        return torch.ones_like(xi[:, :1]).add_(eps)
+    wt = factors[0]
+    for f in factors[1:-1]:
+        wt = wt.mul_(f) if ip else wt * f
+    if len(factors) == 1:
+        return wt.add_(eps) if ip else wt + eps
+    return torch.addcmul(eps, wt, factors[-1])  # the last product and + eps in one op, as the fast path
 
 
 @functools.lru_cache(maxsize=16)
@@ -262,16 +274,6 @@ def _fused_add(device: torch.device) -> bool:
     exact = c.double().add_(a.double() * w).float()  # exact product (48 bits), one rounding in float64
     separate = c + a * w
     return bool(torch.equal(fused, exact)) and not bool(torch.equal(separate, exact))
-
-
-def _sqrt_(x: torch.Tensor, space: _Workspace) -> torch.Tensor:
-    """``x.sqrt_()``, bit-identical. ATen's float sqrt on CPU measured ~25x slower on exact zeros than on other
-    values (torch 2.13, MKL build; grey pixels have exactly zero saturation), so zeros become ones first and zeros
-    again after: ``sqrt(x + z) - z`` with ``z = (x == 0)`` (exact: ``z`` is 0 wherever ``x`` is not)."""
-    if x.device.type != "cpu":
-        return x.sqrt_()
-    z = torch.eq(x, _sc(0.0, x), out=space.get("dev", x.shape))  # "dev" is free by then
-    return x.add_(z).sqrt_().sub_(z)
 
 
 def _chunk_views(
@@ -339,7 +341,7 @@ def _chunk_weight_into(
         if c == 3:
             rgb = (src[:, 0:1], src[:, 1:2], src[:, 2:3])
             rgb_i = (xi[:, 0:1], xi[:, 1:2], xi[:, 2:3])
-    have = False
+    have, last = False, None  # last: a factor still to be multiplied in, together with + eps
     if wc != 0.0:
         gi = v["gi"]
         if c == 1:
@@ -383,20 +385,31 @@ def _chunk_weight_into(
             torch.mean(xi, dim=1, keepdim=True, out=mean)
             torch.sub(xi, mean, out=d3).square_()
             torch.mean(d3, dim=1, keepdim=True, out=sat)
-        _sqrt_(sat, space)
+        sat.clamp_min_(_sc(torch.finfo(sat.dtype).tiny, sat)).sqrt_()  # (see the docstring)
         if ws != 1.0:
             sat.pow_(ws)
-        out.mul_(sat) if have else out.copy_(sat)
-        have = True
+        if have:
+            last = sat
+        else:
+            out.copy_(sat)
+            have = True
     if we != 0.0:
         d3, e = v["d3"], v["expo"]
         torch.sub(xi, 0.5, out=d3).square_()
         torch.sum(d3, dim=1, keepdim=True, out=e).mul_(-we / (2.0 * sigma * sigma)).exp_()
-        out.mul_(e) if have else out.copy_(e)
-        have = True
+        if last is not None:
+            out.mul_(last)
+        if have:
+            last = e
+        else:
+            out.copy_(e)
+            have = True
     if not have:
         out.fill_(1.0)
-    out.add_(_sc(_EPS, out))
+    if last is not None:
+        torch.addcmul(_sc(_EPS, out), out, last, out=out)  # the last product and + eps in one op
+    else:
+        out.add_(_sc(_EPS, out))
 
 
 def _normalised_rows(
@@ -475,7 +488,7 @@ def _weights(
     for r0 in range(0, h, step):
         r1 = min(h, r0 + step)
         wt = _chunk_weight(_rows(x, r0, r1).to(wk), wc, ws, we, sigma, gw, opencv)
-        flat[:, :, r0:r1] = wt.add_(_EPS)
+        flat[:, :, r0:r1] = wt
     if mask is not None:
         m = mask.all(dim=2, keepdim=True) if mask.shape[2] > 1 else mask
         out.masked_fill_(~m, 0.0)

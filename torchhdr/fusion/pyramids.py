@@ -233,32 +233,31 @@ def _up_step(x: torch.Tensor) -> int:
     return max(1, _CHUNK_ELEMS * _chunk_scale(x.device) // max(1, math.prod(lead) * 4 * (w + 1)))
 
 
-def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspace, name: str = "u") -> torch.Tensor:
-    """Rows ``[2a, min(2b, H))`` of ``pyr_up(x, size) x 64`` (unscaled) from input rows ``[a, b)`` (plus one
-    neighbour each side): a view of workspace buffer ``name + "x"``, valid until the next call with ``name``.
-    The horizontal pass computes the even / odd output columns as contiguous planes and interleaves them in one
-    vectorised pass (``torch.complex``); the vertical pass then writes whole rows."""
+def _up_rows_h(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspace, name: str = "u"):
+    """The horizontal pass of ``pyr_up(x, size) x 64`` for input rows ``[a, b)`` (plus one neighbour each side):
+    ``(up, mid, down, r)``, three (.., b - a, W) views of workspace buffer ``name + "h"`` (valid until the next call
+    with ``name``) with which output row ``2 (a + i)`` is ``up_i + 6 mid_i + down_i`` and row ``2 (a + i) + 1`` is
+    ``4 (mid_i + down_i)``, and ``r = min(2b, H) - 2a`` the number of output rows. The even / odd output columns
+    are computed as contiguous planes and interleaved in one vectorised pass (``torch.complex``)."""
     *lead, h, w = x.shape
     th, tw = size
     n, r = b - a, min(2 * b, th) - 2 * a
-    key = ("up", name, tuple(lead), n, w, r, tw)
+    key = ("uph", name, tuple(lead), n, w, tw)
     plan = ws.plans.get(key)
     if plan is None:
         xp = ws.get(name + "p", (*lead, n + 2, w + 2))
         q = 2 if w > 1 else 1
         hx = ws.get(name + "h", (*lead, n + 2, w, 2))
         even, odd = ws.get(name + "e", (*lead, n + 2, w)), ws.get(name + "o", (*lead, n + 2, w))
-        hv = hx.view(*lead, n + 2, 2 * w)
-        out = ws.get(name + "x", (*lead, n, 2, 2 * w))
+        hv = hx.view(*lead, n + 2, 2 * w)[..., :tw]
         plan = (
             xp[..., :, 1 : w + 1], xp[..., 1 : n + 1, 1 : w + 1], xp[..., 0:1, 1 : w + 1], xp[..., n + 1 :, 1 : w + 1],
             xp[..., :, 0:1], xp[..., :, q : q + 1], xp[..., :, w + 1 :], xp[..., :, w : w + 1],
             xp[..., :, :-2], xp[..., :, 1:-1], xp[..., :, 2:], even, odd, torch.view_as_complex(hx),
-            hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :], out[..., 0, :], out[..., 1, :],
-            out.view(*lead, 2 * n, 2 * w)[..., :r, :tw],
+            hv[..., :-2, :], hv[..., 1:-1, :], hv[..., 2:, :],
         )
         ws.plans[key] = plan
-    rows, inner, top_row, bot_row, pl, pl_src, pr, pr_src, le, mm, ri, even, odd, hz, up, mid, down, oe, oo, u = plan
+    rows, inner, top_row, bot_row, pl, pl_src, pr, pr_src, le, mm, ri, even, odd, hz, up, mid, down = plan
     if a >= 1 and b <= h - 1:
         rows.copy_(x[..., a - 1 : b + 1, :])
     else:
@@ -272,9 +271,33 @@ def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspac
     torch.add(le, ri, out=even).add_(mm, alpha=6.0)
     torch.add(mm, ri, out=odd).mul_(_sc(4.0, odd))
     torch.complex(even, odd, out=hz)  # interleave: one vectorised pass
-    torch.add(up, down, out=oe).add_(mid, alpha=6.0)
+    return up, mid, down, r
+
+
+def _up_rows(x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspace, name: str = "u") -> torch.Tensor:
+    """Rows ``[2a, min(2b, H))`` of ``pyr_up(x, size) x 64`` (unscaled) from input rows ``[a, b)`` (plus one
+    neighbour each side): a view of workspace buffer ``name + "x"``, valid until the next call with ``name``
+    (:func:`_up_rows_h`, then the vertical pass writes whole rows)."""
+    up, mid, down, r = _up_rows_h(x, a, b, size, ws, name)
+    *lead, n, tw = up.shape
+    out = ws.get(name + "x", (*lead, n, 2, tw))
+    torch.add(up, down, out=out[..., 0, :]).add_(mid, alpha=6.0)
+    oo = out[..., 1, :]
     torch.add(mid, down, out=oo).mul_(_sc(4.0, oo))
-    return u
+    return out.view(*lead, 2 * n, tw)[..., :r, :]
+
+
+def _up_add(acc: torch.Tensor, x: torch.Tensor, a: int, b: int, size: Sequence[int], ws: _Workspace,
+            alpha: float) -> None:
+    """``acc += alpha * pyr_up(x, size)[rows] x 64`` for the output rows ``[2a, min(2b, H))`` (``acc`` holds
+    them): the vertical pass adds straight into ``acc``'s even and odd rows (no full-size temporary; measured
+    ~14% faster than adding :func:`_up_rows`. The same for a product with a weight map measured slower: the
+    strided-row ``addcmul`` with a broadcast weight costs more than it saves)."""
+    up, mid, down, r = _up_rows_h(x, a, b, size, ws)
+    ae, ao = acc[..., 0::2, :], acc[..., 1::2, :]
+    ae.add_(up, alpha=alpha).add_(down, alpha=alpha).add_(mid, alpha=6.0 * alpha)
+    no = r // 2
+    ao.add_(mid[..., :no, :], alpha=4.0 * alpha).add_(down[..., :no, :], alpha=4.0 * alpha)
 
 
 def _up(x: torch.Tensor, size: Sequence[int]) -> torch.Tensor:
@@ -661,7 +684,7 @@ def _blend_ws(
         r0, rows = 2 * a, min(2 * e, h) - 2 * a
         oc = out.narrow(-2, r0, rows)
         if top is not None:
-            oc.add_(_up_rows(r1, a, e, (h, w), ws), alpha=1.0 / 64.0)
+            _up_add(oc, r1, a, e, (h, w), ws, 1.0 / 64.0)
         else:
             torch.mul(_up_rows(r1, a, e, (h, w), ws), _sc(1.0 / 64.0, oc), out=oc)
         for g1k, xk, pk in frames:

@@ -313,7 +313,9 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
         u = torch.mul(g, su_c)
         if clamp_peak:
             u = u.clamp_max_(tpk_c)
-        mp = torch.log(torch.addcmul(one, u, gmax_c))  # log(g + 1) / log(2 + 8 u^p)
+        # map = log(g + 1) / log(2 + 8 u^p); (u gmax) + 1 as two ops: an addcmul with two broadcast factors runs
+        # ATen's scalar loop (measured 2x slower than mul + add)
+        mp = torch.mul(u, gmax_c).add_(one).log_()
         den = _log_den(u, p)
         out = raw[:, :, r0:r1]
         if c == 1:

@@ -219,7 +219,8 @@ def tonemap_reinhard2002(
     # pass 3: display values, blocks of rows written into the output
     for r0, r1 in row_blocks(radiance, b * c * w):
         u = lum[:, :, r0:r1] * inv_l
-        ratio = torch.addcmul(one, u, k_c) / torch.addcmul(one, u, s_c)
+        # (1 + k u) / (1 + s u); mul + add: an addcmul with two broadcast factors runs ATen's scalar loop
+        ratio = torch.mul(u, k_c).add_(one).div_(torch.mul(u, s_c).add_(one))
         out = radiance[:, :, r0:r1].to(dt) * (ratio * out_c)
         out = encode_display(out.clamp(0.0, 1.0), gamma_v)
         ldr[:, :, r0:r1] = out

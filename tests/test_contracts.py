@@ -120,3 +120,54 @@ def test_every_op_is_in_the_readme_table():
     readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
     for name in OPS:
         assert f"| `{name}` |" in readme, f"{name} missing from README's op table"
+
+
+def _diff_inputs():
+    import torch
+
+    g = torch.Generator().manual_seed(11)
+    return {
+        "radiance": torch.rand(1, 3, 6, 7, generator=g, dtype=torch.float64) * 4 + 0.05,
+        "images": torch.rand(1, 3, 3, 6, 7, generator=g, dtype=torch.float64) * 0.8 + 0.1,
+        "exposure": torch.tensor([[1 / 60, 1 / 15, 1 / 4]], dtype=torch.float64),
+        "response": torch.linspace(1e-3, 1.0, 256, dtype=torch.float64).pow(2.2).expand(1, 3, 256).contiguous(),
+    }
+
+
+def _presets_of(name):
+    import yaml
+
+    return [q for q in PRESETS if yaml.safe_load(q.read_text()).get("op") == name]
+
+
+DIFF_CASES = [
+    (n, p) for n in OPS if get_op(n).differentiable and set(get_op(n).inputs) <= set(_diff_inputs())
+    for p in [None, *_presets_of(n)]
+]
+
+
+@pytest.mark.parametrize("name,preset", DIFF_CASES,
+                         ids=[f"{n}-{'defaults' if p is None else p.stem}" for n, p in DIFF_CASES])
+def test_differentiable_ops_backpropagate_with_defaults_and_every_preset(name, preset):
+    """An op registered differentiable=True runs with inputs that require grad, with its defaults and with every
+    shipped preset of it, and gives finite, non-zero gradients (the Drago ``opencv`` variant raised here)."""
+    import torch
+    import yaml
+
+    spec = get_op(name)
+    args = {} if preset is None else yaml.safe_load(preset.read_text())["args"]
+    op = build_op(name, args)
+    inputs = {k: v.clone() for k, v in _diff_inputs().items() if k in spec.inputs}
+    for k in ("radiance", "images", "response"):
+        if k in inputs:
+            inputs[k].requires_grad_(True)
+    extra = {"align.warp": {"shifts": torch.tensor([[[1, 0], [0, 0], [-1, 1]]])},
+             "imf.reexpose": {"response": _diff_inputs()["response"].requires_grad_(True)}}.get(name, {})
+    inputs.update({k: v for k, v in extra.items() if v.requires_grad})
+    out = op(*[inputs[k] for k in spec.inputs], **extra)
+    outs = [o for o in (out if isinstance(out, (tuple, list)) else [out]) if torch.is_tensor(o) and o.requires_grad]
+    assert outs, f"{name}: no output requires grad"
+    sum(o.sum() for o in outs).backward()
+    grads = {k: v.grad for k, v in inputs.items() if v.requires_grad and v.grad is not None}  # None: unused input
+    assert all(bool(torch.isfinite(gr).all()) for gr in grads.values()), (name, list(grads))
+    assert any(bool((gr != 0).any()) for gr in grads.values()), name

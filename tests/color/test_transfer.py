@@ -68,3 +68,19 @@ def test_bad_gamma(fn, gamma):
 def test_integer_input_rejected(fn):
     with pytest.raises(DTypeError, match="x: expected a floating-point tensor"):
         fn(torch.arange(3))
+
+
+def test_srgb_encode_is_the_textbook_curve_over_any_range():
+    """The encoding selects its segment with a min() (the power segment lies under the line above the knee):
+    equal to the textbook piecewise formula in float64, negative and > 1 values included, except in the 2.2e-9
+    wide window just below the knee where the standard's two segments do not quite meet (there it returns the
+    power segment's knee value, at most 2.9e-8 below the line)."""
+    knee = 0.0031308
+    x = torch.cat([torch.linspace(-0.5, 2.0, 200001, dtype=torch.float64),
+                   torch.linspace(knee - 1e-6, knee + 1e-6, 20001, dtype=torch.float64)])
+    ref = torch.where(x <= knee, 12.92 * x, 1.055 * x.clamp_min(knee) ** (1 / 2.4) - 0.055)
+    err = (linear_to_srgb(x) - ref).abs()
+    window = (x > knee - 2.3e-9) & (x <= knee)
+    assert float(err[~window].max()) <= 1e-12
+    assert bool(window.any()) and float(err[window].max()) <= 2.9e-8
+    assert torch.isnan(linear_to_srgb(torch.tensor([float("nan")]))).all()  # NaN is not hidden

@@ -3,12 +3,15 @@
 kornia's ``rgb_to_linear_rgb`` / ``linear_rgb_to_rgb`` implement the same sRGB curve but only accept
 ``(*, 3, H, W)``; these versions work channel-wise on any shape (grey images, stacks, LUTs) with the same formulas.
 They are also about 3x faster on CPU: powers of positive values are taken as ``exp(p * log(x))`` (vectorised;
-``torch.pow`` with a scalar exponent is not), and the two segments are blended with a 0/1 float flag through
-``torch.lerp`` instead of a boolean ``torch.where``. A 0/1 lerp selects exactly, so the results equal the textbook
-formulas up to the rounding of ``exp``/``log`` (a few float ulps).
+``torch.pow`` with a scalar exponent is not), and the two segments are selected without a boolean ``torch.where``:
+the encoding takes the smaller of the two (see :func:`linear_to_srgb`), the others blend them with a 0/1 float
+flag through ``torch.lerp``, which selects exactly. The results equal the textbook formulas up to the rounding of
+``exp``/``log`` (a few float ulps).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -18,6 +21,7 @@ __all__ = ["gamma_decode", "gamma_encode", "linear_to_srgb", "srgb_to_linear"]
 
 _SRGB_DECODE_KNEE = 0.04045  # encoded value where the linear segment ends
 _SRGB_ENCODE_KNEE = 0.0031308  # linear value where the linear segment ends
+_LOG_1055 = math.log(1.055)
 
 
 def _inplace_ok(x: torch.Tensor) -> bool:
@@ -91,9 +95,16 @@ def linear_to_srgb(x: torch.Tensor) -> torch.Tensor:
     """
     check_float(x, "x")
     ip = _inplace_ok(x)
-    power = _pow_positive(x.clamp_min(_SRGB_ENCODE_KNEE), 1.0 / 2.4, ip)
-    power = power.mul_(1.055).sub_(0.055) if ip else power * 1.055 - 0.055
-    return torch.lerp(x * 12.92, power, _above(x, _SRGB_ENCODE_KNEE))
+    # 1.055 m^(1/2.4) - 0.055 with m = max(x, knee) as exp(log(m) / 2.4 + log(1.055)) - 0.055; the segment that
+    # applies is the smaller one: below the knee the power is held at its knee value 12.92 knee >= 12.92 x, above
+    # it the power curve lies under the line 12.92 x (it meets the line at the knee with a smaller slope, and is
+    # concave), so min() selects it without a flag pass
+    m = x.clamp_min(_SRGB_ENCODE_KNEE)
+    if ip:
+        power = torch.add(_LOG_1055, m.log_(), alpha=1.0 / 2.4).exp_().sub_(0.055)
+        return torch.minimum(torch.mul(x, 12.92), power, out=power)
+    power = torch.exp(torch.log(m) / 2.4 + _LOG_1055) - 0.055
+    return torch.minimum(x * 12.92, power)
 
 
 def gamma_encode(x: torch.Tensor, *, gamma: float = 2.2) -> torch.Tensor:

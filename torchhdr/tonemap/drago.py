@@ -67,7 +67,8 @@ def drago2003_peak(xmax: torch.Tensor, *, bias: float = 0.85, stages: int = 5, p
     never decreases with luminance; where ``f`` is increasing on all of [0, 1] (the usual case) ``t* = 1`` and
     nothing changes. Found by ``stages`` rounds of a ``points``-point grid search on the slope's sign in ``log t``
     over [-80, 0] (resolution ``80 / points^stages``, 2.4e-6 by default), keeping the last point where the curve
-    still rises, so the clamp never lands past the peak; vectorised over the batch, no host synchronisation.
+    still rises, so the clamp never lands past the peak; vectorised over the batch, no host synchronisation off
+    the CPU (on CPU the search is skipped when every curve rises up to ``t = 1``).
 
     Example:
         >>> drago2003_peak(torch.tensor([100.0, 1e9]), bias=0.85).tolist()[0]
@@ -78,6 +79,9 @@ def drago2003_peak(xmax: torch.Tensor, *, bias: float = 0.85, stages: int = 5, p
     one = torch.ones_like(m)
     if p == 0.0 or m.numel() == 0:
         return one
+    rising = _slope_sign(one, m, p) >= 0
+    if m.device.type == "cpu" and bool(rising.all()):  # the usual case; (on CPU the check costs no device sync)
+        return one
     lo = torch.full_like(m, -80.0)  # log t; the slope is positive as t -> 0
     hi = torch.zeros_like(m)
     frac = torch.linspace(0.0, 1.0, points + 1, dtype=torch.float64, device=m.device)
@@ -86,7 +90,6 @@ def drago2003_peak(xmax: torch.Tensor, *, bias: float = 0.85, stages: int = 5, p
         up = _slope_sign(torch.exp(grid), m[:, None], p) > 0
         idx = (up.sum(dim=1, keepdim=True) - 1).clamp(0, points - 1)  # last rising point (one sign change)
         lo, hi = grid.gather(1, idx)[:, 0], grid.gather(1, idx + 1)[:, 0]
-    rising = _slope_sign(one, m, p) >= 0
     return torch.where(rising, one, torch.exp(lo))
 
 

@@ -672,9 +672,13 @@ def _blend_ws(
     else:
         g1 = torch.empty(b, n, c, h1, (w + 1) // 2, dtype=wk, device=images.device)
         p1 = torch.empty(b, n, weights.shape[2], h1, (w + 1) // 2, dtype=wk, device=images.device)
-        for k in range(n):
-            _down(images[:, k].to(wk), ws, out=g1[:, k])
-            _down(weights[:, k].to(wk), ws, out=p1[:, k])
+        if images.is_contiguous() and weights.is_contiguous() and images.dtype == weights.dtype == wk:
+            _down(images.flatten(1, 2), ws, out=g1.flatten(1, 2))  # all frames in one call (1T: 2-4% faster)
+            _down(weights.flatten(1, 2), ws, out=p1.flatten(1, 2))
+        else:
+            for k in range(n):
+                _down(images[:, k].to(wk), ws, out=g1[:, k])
+                _down(weights[:, k].to(wk), ws, out=p1[:, k])
         out = torch.empty(b, c, h, w, dtype=wk, device=images.device)
     r1 = _blend_ws(g1, p1, nl - 1, ws)
     frames = [] if top is not None else [(g1[:, k], images[:, k], weights[:, k]) for k in range(n)]

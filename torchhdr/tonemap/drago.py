@@ -205,6 +205,9 @@ def tonemap_drago2003(
 
     inv_l, xmax_c, tpk_c, c1_c = coef(inv_lmax), coef(xmax), coef(tpk), coef(c1)
     tiny = torch.finfo(dt).tiny
+    if not (torch.is_grad_enabled() and radiance.requires_grad):
+        return _drago_paper_fast(radiance, lum, ldr, p, sat_v, gamma_v, inv_l, xmax_c, tpk_c, c1_c,
+                                 clamp_peak=not bool((tpk >= 1.0).all()))
     for r0, r1 in row_blocks(radiance, b * c * w):
         lw = lum[:, :, r0:r1]
         u = torch.minimum(lw * inv_l, tpk_c)
@@ -217,6 +220,32 @@ def tonemap_drago2003(
         else:
             out = (rad / lw.clamp_min(tiny)).pow(sat_v) * ld
         ldr[:, :, r0:r1] = encode_display(out.clamp(0.0, 1.0), gamma_v)
+    return ldr
+
+
+def _drago_paper_fast(radiance, lum, ldr, p, sat, gamma, inv_l, xmax_c, tpk_c, c1_c, *, clamp_peak):
+    """The ``paper`` variant's display pass without autograd: the same formulas in place on each block's
+    temporaries (the peak clamp only where a curve turns down; ``u xmax + 1`` as ``mul`` + ``add``: an
+    ``addcmul`` with two broadcast factors runs ATen's scalar loop)."""
+    b, c, h, w = radiance.shape
+    dt = lum.dtype
+    tiny = torch.finfo(dt).tiny
+    for r0, r1 in row_blocks(radiance, b * c * w):
+        lw = lum[:, :, r0:r1]
+        u = torch.mul(lw, inv_l)
+        if clamp_peak:
+            u = u.clamp_max_(tpk_c)
+        ld = torch.mul(u, xmax_c).add_(1.0).log_().div_(_log_den(u, p)).mul_(c1_c)
+        if c == 1:
+            out = ld  # grey: the display luminance itself (no C / L_w ratio rounding)
+        else:
+            rad = radiance[:, :, r0:r1]
+            if sat == 1.0:
+                out = torch.mul(rad, ld.div_(lw.clamp_min(tiny)))
+            else:
+                out = torch.div(rad, lw.clamp_min(tiny)).pow_(sat).mul_(ld)
+        out = out.clamp_(0.0, 1.0)
+        ldr[:, :, r0:r1] = encode_display(out, gamma)
     return ldr
 
 

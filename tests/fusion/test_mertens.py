@@ -424,3 +424,24 @@ def test_opencv_preset_matches_cv2_merge_mertens_on_real_data(scene, codes, devi
     if device.type == "cpu":
         assert err <= 0.01, f"{scene.name}: {err:.4f}/255 (same float32 operation order as cv2 expected)"
     assert not math.isnan(err)
+
+
+def test_fast_paths_run_with_the_off_cpu_scalar_helpers(monkeypatch):
+    """Off the CPU ``_sc`` hands ops plain Python numbers and ``_sc_t`` fresh 0-dim tensors; with both patched to
+    that behaviour the no-autograd paths (float and uint8 frames, masks) still run on CPU and give the same result
+    (an op that needs a tensor argument would raise here; this stands in for the CUDA run)."""
+    from torchhdr.fusion import mertens as mod
+    from torchhdr.fusion import pyramids as pyr
+
+    g = torch.Generator().manual_seed(4)
+    x = (torch.rand(1, 3, 3, 70, 90, generator=g) * 255).round() / 255
+    m = torch.rand(1, 3, 1, 70, 90, generator=g) > 0.1
+    cases = [(x, None, {}), (x, m, OPENCV), ((x * 255).round().to(torch.uint8), None, OPENCV)]
+    want = [fuse_mertens(xx, mm, **kw) for xx, mm, kw in cases]
+    wts = mertens_weights(x, m)
+    monkeypatch.setattr(pyr, "_sc", lambda value, like, dtype=None: value)
+    monkeypatch.setattr(mod, "_sc", lambda value, like, dtype=None: value)
+    monkeypatch.setattr(pyr, "_sc_t", lambda value, like: torch.full((), value, dtype=like.dtype))
+    for (xx, mm, kw), ref in zip(cases, want):
+        torch.testing.assert_close(fuse_mertens(xx, mm, **kw), ref, rtol=0, atol=1e-6)
+    torch.testing.assert_close(mertens_weights(x, m), wts, rtol=0, atol=1e-7)

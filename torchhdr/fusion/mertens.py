@@ -407,7 +407,7 @@ def _chunk_weight_into(
     if not have:
         out.fill_(1.0)
     if last is not None:
-        torch.addcmul(_sc(_EPS, out), out, last, out=out)  # the last product and + eps in one op
+        torch.addcmul(_pyr._sc_t(_EPS, out), out, last, out=out)  # the last product and + eps in one op
     else:
         out.add_(_sc(_EPS, out))
 

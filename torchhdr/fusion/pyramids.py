@@ -95,6 +95,14 @@ def _sc(value: float, like: torch.Tensor, dtype: torch.dtype | None = None) -> t
     return _cpu_scalar(value, like.dtype if dtype is None else dtype)
 
 
+def _sc_t(value: float, like: torch.Tensor) -> torch.Tensor:
+    """``value`` as a 0-dim tensor of ``like``'s dtype and device, for arguments that must be tensors (e.g. the
+    ``input`` of ``addcmul``): cached on CPU (see :func:`_sc`), a fresh one elsewhere."""
+    if like.device.type == "cpu":
+        return _cpu_scalar(value, like.dtype)
+    return torch.full((), value, dtype=like.dtype, device=like.device)
+
+
 def _buffer(ws: _Workspace | None, name: str, shape: Sequence[int], like: torch.Tensor) -> torch.Tensor:
     return like.new_empty(shape) if ws is None else ws.get(name, shape)
 

@@ -179,8 +179,8 @@ def _rows(x: torch.Tensor, r0: int, r1: int) -> torch.Tensor:
 def _chunk_weight(
     xh: torch.Tensor, wc: float, ws: float, we: float, sigma: float, gw: tuple[float, float, float], opencv: bool
 ) -> torch.Tensor:
-    """Unnormalised weight plus eps ``(B, 1, R, W)`` of a chunk of rows ``xh`` ``(B, C, R + 2, W)`` (one halo row above and
-    below; work dtype, float32 for ``opencv``).
+    """Unnormalised weight plus eps ``(B, 1, R, W)`` of a chunk of rows ``xh`` ``(B, C, R + 2, W)`` (one halo row
+    above and below; work dtype, float32 for ``opencv``).
 
     ``opencv`` replays cv2.MergeMertens' float32 operation order. Where a measure is zero in exact arithmetic (flat
     or grey regions) OpenCV's value is rounding noise (~1e-7) or exactly zero depending on that order, and its

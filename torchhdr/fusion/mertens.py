@@ -227,11 +227,11 @@ def _chunk_weight(
             red, green, blue = xi[:, 0:1], xi[:, 1:2], xi[:, 2:3]
             mean = blue + green
             mean.add_(red).mul_(_f32(1.0 / 3.0))
-            sat = None
-            for ch in (blue, green, red):
+            d = blue - mean
+            sat = d.mul_(d) if ip else d * d
+            for ch in (green, red):  # sat + d^2 in one op (addcmul), as the fast path
                 d = ch - mean
-                d = d.mul_(d) if ip else d * d
-                sat = d if sat is None else sat.add_(d)
+                sat = sat.addcmul_(d, d) if ip else torch.addcmul(sat, d, d)
         else:
             d = xi - xi.mean(dim=1, keepdim=True)
             d = d.square_() if ip else d.square()
@@ -378,8 +378,7 @@ def _chunk_weight_into(
             torch.sub(blue, mean, out=sat)
             sat.mul_(sat)
             for ch in (green, red):
-                torch.sub(ch, mean, out=d)
-                sat.add_(d.mul_(d))
+                sat.addcmul_(torch.sub(ch, mean, out=d), d)
         else:
             d3 = v["d3"]
             torch.mean(xi, dim=1, keepdim=True, out=mean)
@@ -533,6 +532,8 @@ def _fuse_top(
     step = max(_chunk_rows(b, n, w, dev), _LAG)
     space, space64 = _spaces(images, wk, wc, opencv)
     scale = _sc(_f32(1.0 / 255.0), x, wk) if opencv else _sc(255.0, x, wk)
+    # the weights read the frames in place, except OpenCV's levels of float frames (computed into a chunk buffer)
+    levels = opencv and not codes
     args = (wc, ws, we, sigma, gw, opencv)
     h1, w1 = (h + 1) // 2, (w + 1) // 2
     g1 = torch.empty(b * n, c, h1, w1, dtype=wk, device=dev)
@@ -561,7 +562,7 @@ def _fuse_top(
         gc.mul_(_sc(1.0 / 256.0, gc))
         oc = wv[..., r0 - s :, :]
         m = None if mask is None else mask[..., r0:r1, :]
-        xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels=not codes)
+        xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels=levels)
         xi = xin[..., 1 : r1 - r0 + 1, :].unflatten(0, (b, n))  # sum_n w_n x_n while both are in cache
         ac = lap.narrow(-2, r0, r1 - r0)
         torch.mul(xi[:, 0], oc[:, 0], out=ac)

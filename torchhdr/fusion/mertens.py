@@ -559,7 +559,6 @@ def _fuse_top(
         c0, c1 = r0 // 2, (r1 + 1) // 2  # first G_1: reads rows r0 - 2 .. r1, which the weights then find in cache
         gc = g1.narrow(-2, c0, c1 - c0)
         _down_rows_ws(xf, c0 - f0 // 2, c1 - f0 // 2, gc, space)
-        gc.mul_(_sc(1.0 / 256.0, gc))
         oc = wv[..., r0 - s :, :]
         m = None if mask is None else mask[..., r0:r1, :]
         xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels=levels)
@@ -574,7 +573,6 @@ def _fuse_top(
         if pend > pdone:
             pc = p1.narrow(-2, pdone, pend - pdone)
             _down_rows_ws(wv.flatten(0, 1), pdone - s // 2, pend - s // 2, pc, space)
-            pc.mul_(_sc(1.0 / 256.0, pc))
             pdone = pend
         # Laplacian rows [2a, 2e) need G_1 rows a - 1 .. e (computed: < c1) and weight rows >= 2a >= s
         lend = h1 if r1 == h else c1 - 1

@@ -183,10 +183,11 @@ def _pad_columns(v: torch.Tensor, w: int) -> None:
 
 
 def _down_rows_ws(x: torch.Tensor, c0: int, c1: int, out: torch.Tensor, ws: _Workspace) -> None:
-    """:func:`_down_rows` in workspace buffers (views cached per shape in ``ws.plans``). The horizontal pass runs on
-    contiguous planes: ``out_j = E_j + 4 O_j + 6 E_{j+1} + 4 O_{j+1} + E_{j+2}`` with ``E_i = v[2 i]``,
-    ``O_i = v[2 i + 1]``, the padded rows read as complex pairs and split by two strided copies (instead of
-    strided operands in every op)."""
+    """:func:`_down_rows` in workspace buffers (views cached per shape in ``ws.plans``), scaled: rows ``[c0, c1)``
+    of pyr_down(x) itself into ``out``. The horizontal pass runs on contiguous planes:
+    ``out_j = E_j + 4 O_j + 6 E_{j+1} + 4 O_{j+1} + E_{j+2}`` with ``E_i = v[2 i] / 256``,
+    ``O_i = v[2 i + 1] / 256``, the padded rows read as complex pairs and split (and scaled: a power of two, so
+    exactly the unscaled sum times 1/256) by two strided ``mul`` (instead of strided operands in every op)."""
     *lead, _, w = x.shape
     mw, m = out.shape[-1], c1 - c0
     key = ("down", tuple(lead), m, w)
@@ -207,8 +208,9 @@ def _down_rows_ws(x: torch.Tensor, c0: int, c1: int, out: torch.Tensor, ws: _Wor
     _vertical5(x, c0, c1, vc, True)
     for dst, src in pads:
         dst.copy_(src)
-    ev.copy_(re)
-    od.copy_(im)
+    scale = _sc(1.0 / 256.0, ev)
+    torch.mul(re, scale, out=ev)
+    torch.mul(im, scale, out=od)
     torch.add(o0, o1, out=t)
     torch.add(e0, e2, out=out).add_(e1, alpha=6.0).add_(t, alpha=4.0)
 
@@ -231,7 +233,6 @@ def _down(
         c1 = min(mh, c0 + step)
         oc = out[..., c0:c1, :]
         _down_rows_ws(x, c0, c1, oc, ws)
-        oc.mul_(_sc(1.0 / 256.0, oc))
     return out
 
 

@@ -325,9 +325,10 @@ def _chunk_weight_into(
     """:func:`_chunk_weight` without autograd: ``W + eps`` of the chunk written into ``out`` ``(F, 1, R, W)``,
     every temporary a view of a reused workspace buffer (no allocation, the chunk stays in cache). Same operations
     in the same order, so bit-identical; the opencv grey uses two fused float32 ``add(alpha=)`` where
-    :func:`_fused_add` holds (``space64`` is None), else the float64 route. ``levels=False``: ``xh`` is a
-    cache-sized buffer that already holds the frames in the work dtype (for ``opencv`` OpenCV's 8-bit levels, on
-    which :func:`opencv_levels` is an identity), read in place."""
+    :func:`_fused_add` holds (``space64`` is None), else the float64 route. ``levels=False``: ``xh`` already
+    holds the frames in the work dtype (for ``opencv`` OpenCV's 8-bit levels, on which :func:`opencv_levels` is an
+    identity: a chunk buffer of converted uint8 codes; otherwise rows of the float frames themselves) and is read
+    in place (only the workspace buffers are written)."""
     f, c, rr, w = xh.shape
     v = _chunk_views(f, c, rr, w, space, space64)
     src, xi = v["src"], v["xi"]

@@ -377,21 +377,33 @@ def test_masked_values_are_never_read(kw, h, w, device):
 
 
 def test_one_pass_path_rejects_bad_values_anywhere(monkeypatch):
-    """On the one-pass path too (many chunks), a NaN, an Inf, a value above 1 or below 0 anywhere (first row,
-    last row of the last frame, middle) raises a typed error naming the problem; -0.0 passes (it is in [0, 1])."""
+    """On the one-pass path too (many chunks; for float32 frames with the opencv arithmetic the values are checked
+    chunk by chunk in cache, on the bits of 255 x), a NaN, an Inf, a value above 1 or below 0 anywhere (first row,
+    last row of the last frame, middle), even one ulp above 1 or a negative subnormal, raises a typed error naming
+    the problem; -0.0 passes (it is in [0, 1]); with value checks off nothing is scanned."""
+    from torchhdr.core.checks import value_checks
     from torchhdr.fusion import mertens as mod
 
     monkeypatch.setattr(mod, "_CHUNK_PIXELS", 3000)  # many chunks
     x = torch.rand(2, 3, 3, 130, 90, generator=torch.Generator().manual_seed(4))
-    for bad, match in ((float("nan"), "finite"), (float("inf"), "finite"), (1.5, "<= 1"), (-0.25, ">= 0")):
-        for where in ((1, 2, 0, 129, 89), (0, 0, 2, 0, 0), (1, 1, 1, 64, 45)):
-            y = x.clone()
-            y[where] = bad
-            with pytest.raises(ValueRangeError, match=match):
-                fuse_mertens(y, **OPENCV)
+    above = float(torch.nextafter(torch.tensor(1.0), torch.tensor(2.0)))
+    cases = ((float("nan"), "finite"), (float("inf"), "finite"), (-float("inf"), "finite"), (1.5, "<= 1"),
+             (above, "<= 1"), (-0.25, ">= 0"), (-1e-45, ">= 0"))
+    for kw in (OPENCV, {}):
+        for bad, match in cases:
+            for where in ((1, 2, 0, 129, 89), (0, 0, 2, 0, 0), (1, 1, 1, 64, 45)):
+                y = x.clone()
+                y[where] = bad
+                with pytest.raises(ValueRangeError, match=match):
+                    fuse_mertens(y, **kw)
+        y = x.clone()
+        y[0, 1, 0, 5, 5] = -0.0
+        assert torch.isfinite(fuse_mertens(y, **kw)).all() and torch.equal(y[0, 1, 0, 5, 5], torch.tensor(-0.0))
+        assert torch.equal(fuse_mertens(y, **kw), fuse_mertens(x.where(y != 0, 0.0), **kw))
     y = x.clone()
-    y[0, 1, 0, 5, 5] = -0.0
-    assert torch.isfinite(fuse_mertens(y)).all() and torch.equal(y[0, 1, 0, 5, 5], torch.tensor(-0.0))
+    y[1, 1, 1, 64, 45] = 1.5
+    with value_checks(False):
+        assert torch.isfinite(fuse_mertens(y, **OPENCV)).all()
 
 
 # ---------------------------------------------------------------------------------------------- OpenCV parity

@@ -377,10 +377,9 @@ def test_masked_values_are_never_read(kw, h, w, device):
 
 
 def test_one_pass_path_rejects_bad_values_anywhere(monkeypatch):
-    """On the one-pass path too (many chunks; for float32 frames with the opencv arithmetic the values are checked
-    chunk by chunk in cache, on the bits of 255 x), a NaN, an Inf, a value above 1 or below 0 anywhere (first row,
-    last row of the last frame, middle), even one ulp above 1 or a negative subnormal, raises a typed error naming
-    the problem; -0.0 passes (it is in [0, 1]); with value checks off nothing is scanned."""
+    """On the one-pass path too (many chunks), a NaN, an Inf, a value above 1 or below 0 anywhere (first row, last
+    row of the last frame, middle), even one ulp above 1 or a negative subnormal, raises a typed error naming the
+    problem; -0.0 passes (it is in [0, 1]); with value checks off nothing is scanned."""
     from torchhdr.core.checks import value_checks
     from torchhdr.fusion import mertens as mod
 

@@ -180,23 +180,16 @@ def check_stack(images: torch.Tensor, name: str = "images", *, ldr: bool = True)
     return check_values(images, name, 0.0 if ldr else None, 1.0 if ldr else None)
 
 
-def check_frames(images: torch.Tensor, name: str = "images", *, values: bool = True) -> torch.Tensor:
+def check_frames(images: torch.Tensor, name: str = "images") -> torch.Tensor:
     """Check an exposure stack ``(B, N, C, H, W)`` for ops that also take 8-bit codes (the alignment ops): a float
     stack is checked as :func:`check_stack` (finite, in [0, 1]); a ``uint8`` stack holds the codes ``z = 255 x``
-    as read from 8-bit files (every value is valid, so there is no value pass). Other dtypes raise DTypeError.
-    ``values=False``: shape and dtype only, for a caller that checks the values itself while it reads them (it
-    must then raise as :func:`check_stack` would, e.g. by calling it when its own test fails)."""
+    as read from 8-bit files (every value is valid, so there is no value pass). Other dtypes raise DTypeError."""
     check_tensor(images, name)
     if images.dtype != torch.uint8:
         if not images.is_floating_point():
             raise DTypeError(
                 f"{name}: expected a floating-point stack in [0, 1] or uint8 codes (0-255), got dtype {images.dtype}"
             )
-        if not values:
-            check_ndim(images, 5, name, "(B, N, C, H, W)")
-            if images.shape[1] < 1:
-                raise ShapeError(f"{name}: expected at least one frame (N >= 1), got shape {tuple(images.shape)}")
-            return images
         return check_stack(images, name)
     check_ndim(images, 5, name, "(B, N, C, H, W)")
     if images.shape[1] < 1:

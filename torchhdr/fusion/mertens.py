@@ -41,9 +41,6 @@ from ..core.checks import (
     check_mask,
     check_positive,
     check_same_device,
-    check_stack,
-    float_bits,
-    value_checks_enabled,
 )
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
@@ -324,7 +321,6 @@ def _chunk_weight_into(
     gw: tuple[float, float, float],
     opencv: bool,
     levels: bool = True,
-    bounds: list | None = None,
 ) -> None:
     """:func:`_chunk_weight` without autograd: ``W + eps`` of the chunk written into ``out`` ``(F, 1, R, W)``,
     every temporary a view of a reused workspace buffer (no allocation, the chunk stays in cache). Same operations
@@ -332,19 +328,13 @@ def _chunk_weight_into(
     :func:`_fused_add` holds (``space64`` is None), else the float64 route. ``levels=False``: ``xh`` already
     holds the frames in the work dtype (for ``opencv`` OpenCV's 8-bit levels, on which :func:`opencv_levels` is an
     identity: a chunk buffer of converted uint8 codes; otherwise rows of the float frames themselves) and is read
-    in place (only the workspace buffers are written). ``bounds`` (a list, opencv levels only): the value check
-    of the chunk's frames, deferred to the caller: the integer ``aminmax`` of the bits of ``255 x`` (in cache,
-    before the rounding) is appended; every ``x`` is finite and in ``[0, 1]`` iff they lie in
-    ``[0, bits(255.0)]`` (``-0.0`` aside, which fails it: the caller's full check decides)."""
+    in place (only the workspace buffers are written)."""
     f, c, rr, w = xh.shape
     v = _chunk_views(f, c, rr, w, space, space64)
     src, xi = v["src"], v["xi"]
     rgb, rgb_i = v.get("rgb"), v.get("rgb_i")
     if opencv and levels:  # 8-bit levels (the source chunk is read once; everything after runs in cache)
-        torch.mul(xh, _sc(255.0, src), out=src)
-        if bounds is not None:
-            bounds.append(torch.stack(torch.aminmax(src.view(torch.int32))))
-        src.round_().mul_(_sc(_f32(1.0 / 255.0), src))
+        torch.mul(xh, _sc(255.0, src), out=src).round_().mul_(_sc(_f32(1.0 / 255.0), src))
     elif levels:
         src.copy_(xh)
     else:  # xh is already a cache-sized buffer of the caller's: read it in place
@@ -432,18 +422,17 @@ def _normalised_rows(
     space64: _Workspace | None,
     args: tuple,
     levels: bool = True,
-    bounds: list | None = None,
 ) -> torch.Tensor:
     """Weights of rows ``[r0, r1)`` of the frames ``x`` ``(B * N, C, H', W)``, masked (``mask``: those rows,
     ``(B, N, 1 or C, r1 - r0, W)``, or None) and normalised over the N frames, into ``dst``
     ``(B, N, 1, r1 - r0, W)`` (no autograd; reused buffers; reflect-101 beyond the rows of ``x``). Returns the rows
     read, ``(B * N, C, r1 - r0 + 2, W)`` (one halo row each side, in the work dtype), for the caller to use while
-    in cache. ``levels``, ``bounds``: see :func:`_chunk_weight_into`."""
+    in cache. ``levels``: see :func:`_chunk_weight_into`."""
     wc, ws, we, sigma, gw, opencv = args
     xin = _rows(x, r0, r1)
     if opencv and xin.dtype != space.dtype:  # opencv_levels converts to float32 first
         xin = space.get("in", xin.shape).copy_(xin)
-    _chunk_weight_into(xin, dst.flatten(0, 1), space, space64, wc, ws, we, sigma, gw, opencv, levels, bounds)
+    _chunk_weight_into(xin, dst.flatten(0, 1), space, space64, wc, ws, we, sigma, gw, opencv, levels)
     if mask is not None:
         dst.masked_fill_(~(mask.all(dim=2, keepdim=True) if mask.shape[2] > 1 else mask), 0.0)
     tot = space.get("gp", (dst.shape[0], 1, 1, r1 - r0, dst.shape[-1]))  # the grey's buffer is free by then
@@ -520,7 +509,6 @@ def _fuse_top(
     sigma: float,
     gw,
     arithmetic: str,
-    check: bool = False,
 ):
     """The blend's full-size level in ONE pass over the rows, without autograd: ``(G_1, P_1, L)`` with ``G_1``
     ``(B, N, C, h_1, w_1)`` the frames' pyr_down, ``P_1`` ``(B, N, 1, h_1, w_1)`` the weights' pyr_down and ``L``
@@ -535,12 +523,7 @@ def _fuse_top(
     (they need rows below the chunk), the ``P_1`` rows and the ``- sum_n w_n up(G_1,n)`` rows. The full-size
     weights never exist: they live in a window of ``_LAG`` + chunk rows (two buffers used in turn), so nothing
     full-size is written but ``L`` (on this memory-bound pass, writing and re-reading a full-size weight map
-    costs more than computing it).
-
-    ``check`` (float frames, ``opencv`` arithmetic): the value check of ``images`` (finite, in [0, 1]) is made on
-    each chunk while it is in cache (:func:`_chunk_weight_into`'s ``bounds``; on a cold stack about 3x cheaper
-    than the separate pass over it), and :func:`~torchhdr.core.checks.check_stack` raises at the end if a chunk
-    failed."""
+    costs more than computing it)."""
     b, n, c, h, w = images.shape
     opencv = arithmetic == "opencv"
     codes = images.dtype == torch.uint8
@@ -552,7 +535,6 @@ def _fuse_top(
     scale = _sc(_f32(1.0 / 255.0), x, wk) if opencv else _sc(255.0, x, wk)
     # the weights read the frames in place, except OpenCV's levels of float frames (computed into a chunk buffer)
     levels = opencv and not codes
-    bounds = [] if check and levels else None
     args = (wc, ws, we, sigma, gw, opencv)
     h1, w1 = (h + 1) // 2, (w + 1) // 2
     g1 = torch.empty(b * n, c, h1, w1, dtype=wk, device=dev)
@@ -580,7 +562,7 @@ def _fuse_top(
         _down_rows_ws(xf, c0 - f0 // 2, c1 - f0 // 2, gc, space)
         oc = wv[..., r0 - s :, :]
         m = None if mask is None else mask[..., r0:r1, :]
-        xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels, bounds)
+        xin = _normalised_rows(xf, r0 - f0, r1 - f0, oc, m, space, space64, args, levels=levels)
         xi = xin[..., 1 : r1 - r0 + 1, :].unflatten(0, (b, n))  # sum_n w_n x_n while both are in cache
         ac = lap.narrow(-2, r0, r1 - r0)
         torch.mul(xi[:, 0], oc[:, 0], out=ac)
@@ -600,11 +582,6 @@ def _fuse_top(
             _pyr._lap_term(lap, frames, ldone, lend, (h, w), space, offset=s)
             ldone = lend
         s_prev = s
-    if bounds:  # one sync for the whole stack
-        t = torch.stack(bounds)
-        lo, hi = torch.stack((t[:, 0].min(), t[:, 1].max())).tolist()
-        if lo < 0 or hi > float_bits(255.0, torch.float32):
-            check_stack(images)  # raises NonFiniteError / ValueRangeError with the details (or passes: -0.0)
     return g1s, p1.unflatten(0, (b, n)), lap
 
 
@@ -741,11 +718,7 @@ def fuse_mertens(
         >>> torch.allclose(fuse_mertens(x), x[:, 0], atol=1e-5)
         True
     """
-    # float32 frames for the opencv arithmetic: the one-pass path checks the values chunk by chunk while they are
-    # in cache (see _fuse_top) instead of in a separate pass over the stack
-    defer = (arithmetic == "opencv" and mask is None and getattr(images, "dtype", None) == torch.float32
-             and value_checks_enabled())
-    check_frames(images, values=not defer)
+    check_frames(images)
     _check_channels(images)
     wc, ws, we, sg, gw = _check_args(contrast, saturation, exposedness, sigma, grey, arithmetic)
     b, n, _, h, w = images.shape
@@ -763,11 +736,9 @@ def fuse_mertens(
     wk = torch.float32 if arithmetic == "opencv" or codes else _work(images.dtype)
     fast = not (torch.is_grad_enabled() and images.requires_grad)
     one_pass = fast and nl > 1 and h * w > _pyr._BATCH_PIXELS and (codes or images.dtype == wk) and b > 0
-    if defer and not one_pass:
-        check_stack(images)
     if one_pass:
         # the full-size level in one pass with the weights (which are never stored whole), then the rest
-        g1, p1, lap = _fuse_top(images, mask, wc, ws, we, sg, gw, arithmetic, check=defer)
+        g1, p1, lap = _fuse_top(images, mask, wc, ws, we, sg, gw, arithmetic)
         out = _pyr._blend_ws(images, None, nl, _Workspace(images.device, wk), (g1, p1, lap))
         del g1, p1, lap
     else:

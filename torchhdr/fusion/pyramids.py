@@ -633,24 +633,51 @@ def _sizes(h: int, w: int, nl: int) -> list[tuple[int, int]]:
     return sizes
 
 
+@functools.lru_cache(maxsize=128)
+def _level_matrices(
+    h: int, w: int, size: tuple[int, int], dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """pyr_down and pyr_up of an ``h x w`` level as separable matrices ``(Dy, Dx, Uy, Ux)``:
+    ``pyr_down(x) = Dy @ x @ Dx`` (``Dy`` ``(h_1, h)``, ``Dx`` ``(w, w_1)``) and
+    ``pyr_up(y, size) = Uy @ y @ Ux`` (back to ``size = (h, w)``), reflect-101 borders and all. Built by applying
+    the stencils (:func:`_down`, :func:`_up`) to unit impulses, so the two forms are the same operator (the 5-tap
+    binomial is separable, and so is its border handling); their entries are multiples of 1/16 and 1/8, exact in
+    any float dtype. Cached per size (small levels only: a matrix costs ``h h_1 + w w_1`` entries)."""
+    def impulses(n: int) -> torch.Tensor:
+        return torch.eye(n, dtype=torch.float64)
+
+    h1, w1 = (h + 1) // 2, (w + 1) // 2
+    dy = _down(impulses(h).view(h, h, 1))[..., 0].t()  # column i: the response to row impulse i
+    dx = _down(impulses(w).view(w, 1, w))[:, 0, :]
+    uy = _up(impulses(h1).view(h1, h1, 1), (size[0], 1))[..., 0].t() / 64.0
+    ux = _up(impulses(w1).view(w1, 1, w1), (1, size[1]))[:, 0, :] / 64.0
+    return tuple(m.to(dtype=dtype, device=device).contiguous() for m in (dy, dx, uy, ux))
+
+
 def _blend_small(g: torch.Tensor, p: torch.Tensor, sizes: Sequence[tuple[int, int]]) -> torch.Tensor:
     """Blend + collapse of small levels ``(B, N, C, h, w)`` (work dtype), all frames at once on whole levels:
-    ``len(sizes)`` levels, ``sizes[0] = (h, w)``."""
-    b, n = g.shape[:2]
-    g, p = g.flatten(0, 1), p.flatten(0, 1)
+    ``len(sizes)`` levels, ``sizes[0] = (h, w)``. Each pyr_down / pyr_up is two small matrix products
+    (:func:`_level_matrices`; frames and weights reduced together): about 10 ops per level instead of ~60 stencil
+    ops (these levels hold at most :data:`_BATCH_PIXELS` pixels, so their cost is the number of ops, not the
+    arithmetic). Autograd-safe."""
+    b, n, c = g.shape[:3]
+    gp = torch.cat([g, p], dim=2).flatten(0, 1)  # (B N, C + Cw, h, w)
     acc: list[torch.Tensor] = []
     for lvl in range(len(sizes)):
+        cur_g, cur_p = gp[:, :c], gp[:, c:]
         if lvl < len(sizes) - 1:
-            g_next, p_next = _down(g), _down(p)
-            lap = g - _up(g_next, sizes[lvl]) * (1.0 / 64.0)
+            dy, dx, uy, ux = _level_matrices(*sizes[lvl], tuple(sizes[lvl]), gp.dtype, gp.device)
+            gp_next = dy @ gp @ dx
+            lap = cur_g - uy @ gp_next[:, :c] @ ux
         else:
-            g_next = p_next = None
-            lap = g
-        acc.append((lap.unflatten(0, (b, n)) * p.unflatten(0, (b, n))).sum(dim=1))
-        g, p = g_next, p_next
+            gp_next = None
+            lap = cur_g
+        acc.append((lap.unflatten(0, (b, n)) * cur_p.unflatten(0, (b, n))).sum(dim=1))
+        gp = gp_next
     out = acc[-1]
     for lvl in range(len(sizes) - 2, -1, -1):
-        out = acc[lvl].add_(_up(out, sizes[lvl]), alpha=1.0 / 64.0)
+        _, _, uy, ux = _level_matrices(*sizes[lvl], tuple(sizes[lvl]), out.dtype, out.device)
+        out = acc[lvl].add_(uy @ out @ ux)
     return out
 
 

@@ -88,6 +88,21 @@ def test_blend_equals_blend_of_explicit_pyramids(device):
     assert torch.allclose(out_c, out, atol=1e-12)
 
 
+def test_small_level_matrices_are_the_stencils(device):
+    """The small levels are blended with separable pyr_down / pyr_up matrices: for every size up to 64 (odd, even,
+    1), ``Dy @ x @ Dx`` is pyr_down(x) and ``Uy @ y @ Ux`` is pyr_up(y, size), borders included."""
+    from torchhdr.fusion import pyramids as pyr
+
+    g = torch.Generator().manual_seed(5)
+    for h in (1, 2, 3, 4, 5, 8, 13, 48, 64):
+        for w in (1, 2, 3, 7, 16, 33, 64):
+            x = torch.rand(2, 3, h, w, generator=g, dtype=torch.float64).to(device)
+            y = torch.rand(2, 3, (h + 1) // 2, (w + 1) // 2, generator=g, dtype=torch.float64).to(device)
+            dy, dx, uy, ux = pyr._level_matrices(h, w, (h, w), torch.float64, x.device)
+            assert float((dy @ x @ dx - pyr_down(x)).abs().max()) < 1e-15
+            assert float((uy @ y @ ux - pyr_up(y, (h, w))).abs().max()) < 1e-15
+
+
 @pytest.mark.parametrize("chunk,batch_pixels", [(1, 4096), (200, 16), (5000, 4096), (1 << 17, 1)])
 @pytest.mark.parametrize("h,w", [(133, 70), (61, 97)])
 def test_chunked_fast_path_equals_the_autograd_path(monkeypatch, chunk, batch_pixels, h, w):

@@ -61,26 +61,38 @@ CODES_OPS = [n for n in OPS if get_op(n).codes]
 
 
 def test_codes_ops_are_the_ones_that_take_8_bit_stacks():
-    assert set(CODES_OPS) == {"align.mtb", "align.row_column", "fusion.mertens", "fusion.mertens_weights"}
+    assert set(CODES_OPS) == {"align.mtb", "align.row_column", "fusion.mertens", "fusion.mertens_weights",
+                              "merge.debevec", "merge.linear", "merge.robertson", "merge.weights", "merge.flow"}
 
 
 @pytest.mark.parametrize("name", CODES_OPS)
 def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     """An op registered with codes=True takes uint8 codes z for ``images`` with the result of the float frames
-    z / 255 (what ``torchhdr run`` relies on when it keeps 8-bit stacks as codes)."""
+    z / 255 (what ``torchhdr run`` relies on when it keeps 8-bit stacks as codes): bit for bit, except the merges'
+    values, to float32 rounding (their fast path reads per-code tables made by the float path's own operations;
+    ATen's vector and scalar loops may round ``log`` an ulp apart: a few ulp of the estimate)."""
     import torch
 
     from torchhdr.testing import synthetic_stack
 
     spec = get_op(name)
-    assert spec.inputs == ("images",)
     shifts = [[2, -1], [0, 0], [-3, 1]]
-    x = synthetic_stack(height=40, width=56, shifts=shifts, generator=torch.Generator().manual_seed(5)).images
+    stack = synthetic_stack(height=40, width=57, shifts=shifts, generator=torch.Generator().manual_seed(5))
+    x = stack.images
     z = x.mul(255.0).round_().to(torch.uint8)
+    extra = {"exposure": stack.exposure, "response": stack.inverse_response}
+    assert spec.inputs[0] == "images" and set(spec.inputs[1:]) <= set(extra)
+    args = [extra[k] for k in spec.inputs[1:]]
     op = build_op(name)
     with torch.inference_mode():
-        got, want = op(z), op(z.to(torch.float32) / 255.0)
-    assert got.dtype == want.dtype and torch.equal(got, want)
+        got, want = op(z, *args), op(z.to(torch.float32) / 255.0, *args)
+    got, want = (got, want) if isinstance(got, tuple) else ((got,), (want,))
+    for g, w in zip(got, want):
+        assert g.dtype == w.dtype and g.shape == w.shape
+        if name.startswith("merge.") and g.is_floating_point() and name != "merge.weights":
+            torch.testing.assert_close(g, w, rtol=2e-6, atol=0.0)
+        else:
+            assert torch.equal(g, w)
 
 
 def test_unknown_op_lists_valid_ones():

@@ -249,7 +249,8 @@ def _bad_cases():
     nan[0, 0, 0, 0, 0] = float("nan")
     return [
         ((images[0], exposure, lut), {}, ShapeError, r"images: expected a 5-D tensor \(B, N, C, H, W\)"),
-        ((images.to(torch.uint8), exposure, lut), {}, DTypeError, "images: expected a floating-point tensor"),
+        ((images.to(torch.int16), exposure, lut), {}, DTypeError,
+         r"images: expected a floating-point stack in \[0, 1\] or uint8 codes"),
         ((nan, exposure, lut), {}, ValueRangeError, "images: expected finite values, got 1 NaN"),
         ((images * 2, exposure, lut), {}, ValueRangeError, r"images: expected values <= 1.0"),
         ((images, exposure[:, :2], lut), {}, ExposureError, r"expected shape \(B, N\) = \(1, 3\).*got \(1, 2\)"),
@@ -275,3 +276,41 @@ def test_bad_inputs_raise_typed_errors(kind, case):
     args, kwargs, err, msg = _bad_cases()[case]
     with pytest.raises(err, match=msg):
         MERGES[kind](*args, **kwargs)
+
+
+@pytest.mark.parametrize("levels", [256, 64, 1024])
+def test_uint8_codes_merge_like_their_float_frames(levels, device):
+    """uint8 codes z (8-bit frames as read) merge as the float32 frames z / 255 (the fast path looks the codes up in
+    tables made by its own float operations; the other paths convert): every estimator, weighting and mode, a mask,
+    per-stack shortest / longest frames with pixels saturated or black in every frame (the fallback), any LUT
+    size; equal to float32 rounding (a few ulp), valid flags equal; gradients reach the response through the
+    tables."""
+    gen = torch.Generator().manual_seed(11)
+    z = torch.randint(0, 256, (2, 4, 3, 9, 13), generator=gen, dtype=torch.uint8)
+    z[:, :, :, 0, 0] = 255  # saturated in every frame
+    z[:, :, :, 1, 1] = 0  # black in every frame
+    z[0, :, 0, 2, 2] = 255  # one channel clipped
+    exposure = torch.tensor([[0.5, 0.01, 2.0, 0.1], [3.0, 0.2, 0.05, 1.0]])
+    lut = gamma_lut(levels, 2.2, channels=3, g0=1e-3, dtype=torch.float32)
+    mask = torch.rand(2, 4, 1, 9, 13, generator=gen) > 0.2
+    z, exposure, lut, mask = z.to(device), exposure.to(device), lut.to(device), mask.to(device)
+    x = z.to(torch.float32) / 255.0
+    noise = {"gain": 0.01, "read": 0.002}
+    from torchhdr.merge import frame_weights, merge_robertson
+
+    for fn in (merge_debevec, merge_linear, merge_robertson):
+        for weights in ("hat", "opencv", "mitsunaga_nayar", "granados"):
+            for weight_mode in ("channel", "mean"):
+                for m in (None, mask):
+                    kw = {"weights": weights, "weight_mode": weight_mode, "noise": noise if weights == "granados"
+                          else None}
+                    rad_z, valid_z = fn(z, exposure, lut, m, **kw)
+                    rad_x, valid_x = fn(x, exposure, lut, m, **kw)
+                    assert rad_z.dtype == torch.float32 and torch.equal(valid_z, valid_x), (fn.__name__, kw)
+                    torch.testing.assert_close(rad_z, rad_x, rtol=2e-6, atol=0.0)
+    assert torch.equal(frame_weights(z, exposure, lut), frame_weights(x, exposure, lut))
+    g = lut.clone().requires_grad_(True)
+    (gz,) = torch.autograd.grad(merge_debevec(z, exposure, g)[0].sum(), g)
+    (gx,) = torch.autograd.grad(merge_debevec(x, exposure, g)[0].sum(), g)
+    assert bool(gz.abs().sum() > 0)
+    torch.testing.assert_close(gz, gx, rtol=1e-5, atol=1e-6)

@@ -34,8 +34,11 @@ class OpSpec:
         outputs: sample keys written, in the order ``forward`` returns them.
         differentiable / compilable / deterministic: capabilities.
         codes: the ``images`` input may also be uint8 8-bit codes ``z = 255 x`` (as read from 8-bit files), with
-            the same result as the float frames ``z / 255``; ``torchhdr run`` then reads 8-bit stacks as codes
-            when every step that reads ``images`` says so (a quarter of the memory, no float conversion pass).
+            the result of the float frames ``z / 255`` (bit for bit; for the merges, whose fast path looks the
+            codes up in tables computed by the float path's own operations, to float32 rounding: ATen's
+            vectorised and scalar loops can round ``log`` or a fused multiply-add an ulp apart); ``torchhdr run``
+            then reads 8-bit stacks as codes when every step that reads ``images`` says so (a quarter of the
+            memory, no float conversion pass).
         summary: first docstring line.
     """
 

@@ -42,8 +42,8 @@ from ..core.checks import (
     check_mask,
     check_range,
     check_response,
+    check_frames,
     check_same_device,
-    check_stack,
     value_checks_enabled,
 )
 from ..core.errors import ConfigError
@@ -64,6 +64,7 @@ __all__ = [
     "MERGE_WEIGHT_MODES",
     "check_merge_args",
     "check_merge_inputs",
+    "codes_to_float",
     "general_merge",
     "merge",
     "weighted_merge",
@@ -114,7 +115,7 @@ def check_merge_inputs(
     weight_mode: str,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Validate the merge inputs; returns the response expanded to ``(B, C, L)`` and the mask (or None)."""
-    check_stack(images, "images")  # one aminmax pass for NaN / Inf / [0, 1]
+    check_frames(images, "images")  # float: one aminmax pass for NaN / Inf / [0, 1]; uint8 codes: none needed
     check_choice(weights, "weights", MERGE_WEIGHTS)
     check_choice(weight_mode, "weight_mode", MERGE_WEIGHT_MODES)
     b, n, c, h, w = images.shape
@@ -129,6 +130,11 @@ def check_merge_inputs(
         mask = check_mask(mask, (b, n, c, h, w), "mask")
         check_same_device("images", images, "mask", mask)
     return lut, mask
+
+
+def codes_to_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 codes ``z`` as the float32 frames ``z / 255`` they stand for (other stacks unchanged)."""
+    return images.to(torch.float32).div_(255.0) if images.dtype == torch.uint8 else images
 
 
 def _is_row_major(x: torch.Tensor) -> bool:
@@ -163,7 +169,8 @@ def weighted_merge(
     ``block`` overrides the number of values per block of rows (tests use it to exercise the block seams).
     """
     b, n_frames, c, h, w = images.shape
-    out_dtype = images.dtype
+    codes = images.dtype == torch.uint8
+    out_dtype = torch.float32 if codes else images.dtype
     dt = accum_dtype(out_dtype)
     dev = images.device
     n_levels = lut.shape[-1]
@@ -192,6 +199,11 @@ def weighted_merge(
     short_idx = exposure.argmin(dim=1)
     is_short = torch.nn.functional.one_hot(short_idx, n_frames).to(dt)  # (B, N)
     is_long = torch.nn.functional.one_hot(exposure.argmax(dim=1), n_frames).to(dt)
+    # on CPU the frame indices are read once (no device to sync) and the candidates picked without a pass
+    pick = None
+    if dev.type == "cpu":
+        sl, ll = short_idx.tolist(), exposure.argmax(dim=1).tolist()
+        pick = (sl, ll, len(set(sl)) == 1 and len(set(ll)) == 1)
     tab_short = tab[short_idx, torch.arange(b, device=dev)]  # (B, C, L)
     mid = 0.5 * (n_levels - 1)
     m0 = math.floor(mid)
@@ -203,6 +215,8 @@ def weighted_merge(
 
     floor = _OPENCV_EPS if weights == "opencv" else 0.0  # in the level units of the opencv weights below
     reuse_pos = weights == "opencv" and n_levels == 256  # round(255 z) == round(pos)
+    if codes:  # every value a code can take: the float path's own arithmetic on the 256 frames values z / 255
+        lv = _code_tables(tab, slope, offset, b, c, n_levels, dt, weights, reuse_pos, log_domain)
     track_max = weight_mode == "mean" or floor > 0.0
     clamp_inputs = not value_checks_enabled()  # values were range-checked otherwise: skip the pass
     needs_grad = torch.is_grad_enabled() and (images.requires_grad or lut.requires_grad or exposure.requires_grad)
@@ -221,37 +235,49 @@ def weighted_merge(
         r1 = min(h, r0 + rows)
         acc = wsum = wmax = fb_short = fb_long = None
         for i in range(n_frames):
-            z = images[:, i, :, r0:r1].to(dt)
-            if clamp_inputs:
-                z = z.clamp(0.0, 1.0)
-            # g(Z) / t_i by linear interpolation between the L levels (int truncation == floor for pos >= 0)
-            pos = z * (n_levels - 1)
-            idx = pos.detach().int().add_(offset).view(-1)
-            val = tab[i].index_select(0, idx).view_as(pos)
-            val = torch.addcmul(val, slope[i].index_select(0, idx).view_as(pos), torch.frac(pos))
-            # weights (per channel)
-            if weights == "hat":
-                wc = torch.minimum(z, 1.0 - z)  # == weights_hat(z) on [0, 1]
-            else:  # OpenCV's table in level units: max(min(k, 255 - k), eps), k = round(255 z)
-                k = (pos.detach().round() if reuse_pos else z.detach().mul(255.0).round_())
-                wc = torch.minimum(k, 255.0 - k).clamp_min_(_OPENCV_EPS)
+            if codes:  # three gathers of the per-code tables (no interpolation, no log, no weight arithmetic)
+                idx = images[:, i, :, r0:r1].to(torch.int32).add_(lv["offset"]).view(-1)
+                val = lv["value"][i].index_select(0, idx).view(b, c, -1, w)
+                wc = lv["weight"].index_select(0, idx).view_as(val)
+                term = lv["term"][i].index_select(0, idx).view_as(val) if log_domain else val
+            else:
+                z = images[:, i, :, r0:r1].to(dt)
+                if clamp_inputs:
+                    z = z.clamp(0.0, 1.0)
+                # g(Z) / t_i by linear interpolation between the L levels (int truncation == floor for pos >= 0)
+                pos = z * (n_levels - 1)
+                idx = pos.detach().int().add_(offset).view(-1)
+                val = tab[i].index_select(0, idx).view_as(pos)
+                val = torch.addcmul(val, slope[i].index_select(0, idx).view_as(pos), torch.frac(pos))
+                wc = _fast_weights(z, pos, weights, reuse_pos)
+                term = torch.log(val) if log_domain else val
             if mask is not None:
                 wc = wc * mask[:, i, :, r0:r1].to(dt)
             wi = wc.sum(dim=1, keepdim=True) if weight_mode == "mean" else wc
-            term = torch.log(val) if log_domain else val
             if acc is None:
                 acc = wi * term
                 wsum = wi.clone()
                 wmax = wc.detach().clone() if track_max else None
                 fb_short = fb_long = val
+                if pick is not None and not pick[2]:  # two buffers of their own, written per stack below
+                    fb_short, fb_long = val.clone(), val.clone()
             else:
                 acc.addcmul_(wi, term)
                 wsum.add_(wi)
                 if wmax is not None:
                     torch.maximum(wmax, wc.detach(), out=wmax)
-                # fallback candidates: a lerp with 0/1 weights selects exactly and is cheaper than a bool where
-                fb_short = torch.lerp(fb_short, val, is_short[:, i].view(b, 1, 1, 1))
-                fb_long = torch.lerp(fb_long, val, is_long[:, i].view(b, 1, 1, 1))
+                if pick is None:  # fallback candidates: a lerp with 0/1 weights selects exactly, without a sync
+                    fb_short = torch.lerp(fb_short, val, is_short[:, i].view(b, 1, 1, 1))
+                    fb_long = torch.lerp(fb_long, val, is_long[:, i].view(b, 1, 1, 1))
+                elif pick[2]:  # one shortest / longest frame for every stack: keep a reference, no pass
+                    fb_short = val if i == pick[0][0] else fb_short
+                    fb_long = val if i == pick[1][0] else fb_long
+                else:  # per stack: copy its slice (fb_* are this block's own clones)
+                    for bi in range(b):
+                        if pick[0][bi] == i:
+                            fb_short[bi] = val[bi]
+                        if pick[1][bi] == i:
+                            fb_long[bi] = val[bi]
         est = acc / wsum.clamp_min(tiny)
         if log_domain:
             est = torch.exp(est.clamp_max(log_max))
@@ -267,6 +293,36 @@ def weighted_merge(
             radiance[:, :, r0:r1] = est.clamp_max(out_max) if out_max < finfo.max else est
         valid[:, :, r0:r1] = informative.amin(dim=1, keepdim=True) > 0.5
     return radiance, valid
+
+
+def _fast_weights(z: torch.Tensor, pos: torch.Tensor, weights: str, reuse_pos: bool) -> torch.Tensor:
+    """The fast path's per-channel weights of frames ``z`` (``pos = z (L - 1)``)."""
+    if weights == "hat":
+        return torch.minimum(z, 1.0 - z)  # == weights_hat(z) on [0, 1]
+    # OpenCV's table in level units: max(min(k, 255 - k), eps), k = round(255 z)
+    k = pos.detach().round() if reuse_pos else z.detach().mul(255.0).round_()
+    return torch.minimum(k, 255.0 - k).clamp_min_(_OPENCV_EPS)
+
+
+def _code_tables(tab, slope, offset, b: int, c: int, n_levels: int, dt: torch.dtype, weights: str,
+                 reuse_pos: bool, log_domain: bool) -> dict[str, torch.Tensor]:
+    """Per-code tables of the fast path for uint8 codes ``k``: ``g(Z) / t_n``, its log and the weight at
+    ``Z = k / 255``, computed by the float path's own operations on the 256 values ``z = float32(k / 255)`` that
+    the float frames hold (so the codes' merge equals the float frames' to float32 rounding: ATen's vectorised and
+    scalar loops may round an op differently by an ulp), flattened over ``(B, C, 256)`` for one int32
+    ``index_select`` per table; ``offset`` ``(B, C, 1, 1)`` turns a code into its index."""
+    z = (torch.arange(256, device=tab.device, dtype=torch.float32) / 255.0).to(dt).expand(b, c, 256)
+    pos = z * (n_levels - 1)
+    idx = pos.detach().int().add_(offset.view(b, c, 1)).view(-1)
+    frac = torch.frac(pos)
+    value = torch.stack([torch.addcmul(t.index_select(0, idx).view_as(pos), s.index_select(0, idx).view_as(pos),
+                                       frac) for t, s in zip(tab, slope)]).flatten(1)  # (N, B C 256)
+    return {
+        "value": value,
+        "term": torch.log(value) if log_domain else value,
+        "weight": _fast_weights(z, pos, weights, reuse_pos).reshape(-1),
+        "offset": (torch.arange(b * c, device=tab.device, dtype=torch.int32) * 256).view(b, c, 1, 1),
+    }
 
 
 def _fast_path_ok(weights: str, weight_mode: str, clip_mode: str, noise: dict | None, estimator: str) -> bool:
@@ -293,6 +349,7 @@ def merge(
     if _fast_path_ok(weights, weight_mode, clip_mode, noise, estimator):
         return weighted_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode, mask=mask,
                               log_domain=estimator == "log")
+    images = codes_to_float(images)
     rad, valid, _ = general_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode,
                                   clip_mode=clip_mode, mask=mask, estimator=estimator, noise=noise,
                                   iterations=iterations)

@@ -42,7 +42,10 @@ def merge_debevec(
     drops such frames for the whole pixel. Outputs are finite and >= 0.
 
     Args:
-        images: LDR stack ``(B, N, C, H, W)`` in [0, 1] (float16/bfloat16 inputs are accumulated in float32).
+        images: LDR stack ``(B, N, C, H, W)`` in [0, 1] (float16/bfloat16 inputs are accumulated in float32),
+            or uint8 codes ``z = 255 x`` (8-bit frames as read: merged as the float32
+            frames ``z / 255``, to float32 rounding; the fast path looks them up in per-code tables, no float
+            copy and no value pass).
         exposure: exposure times ``(B, N)`` in seconds, > 0.
         response: inverse camera response LUT ``(B, C, L)`` or ``(C, L)`` (B and C may be 1), >= 0, on the levels
             ``z_i = i / (L - 1)``.
@@ -66,11 +69,11 @@ def merge_debevec(
         iterations: re-evaluations of the Granados weights at the current estimate (ignored by other weightings).
 
     Returns:
-        ``(radiance, valid)``: radiance ``(B, C, H, W)`` (dtype of ``images``, relative units of ``g / t``) and
-        ``valid`` ``(B, 1, H, W)`` bool, False where any channel took the fallback.
+        ``(radiance, valid)``: radiance ``(B, C, H, W)`` (dtype of ``images``, float32 for codes; in units of
+        ``g / t``) and ``valid`` ``(B, 1, H, W)`` bool, False where any channel took the fallback.
 
     Raises:
-        DTypeError: non-float ``images`` / ``response``, or a non-bool ``mask``.
+        DTypeError: ``images`` neither float nor uint8, non-float ``response``, or a non-bool ``mask``.
         ShapeError: ``images`` not 5-D, ``response`` not ``(B, C, L)``-compatible, ``mask`` not broadcastable.
         ExposureError: ``exposure`` missing, not ``(B, N)``, non-finite or not > 0.
         ValueRangeError: NaN/Inf or out-of-[0, 1] ``images``, non-finite or negative ``response``.
@@ -103,6 +106,7 @@ def merge_debevec(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class MergeDebevec(HDROp):
     """Debevec & Malik log-domain radiance merge (module form of :func:`merge_debevec`).

@@ -43,7 +43,7 @@ from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
 from ..imf.reexpose import _resolve_reference
-from ._engine import check_merge_inputs
+from ._engine import check_merge_inputs, codes_to_float
 from .weights import MERGE_WEIGHTS, merge_weights, response_at, weight_floor
 
 __all__ = ["FLOW_FILLS", "MergeFlow", "consistency_weight", "merge_flow"]
@@ -109,7 +109,7 @@ def merge_flow(
     See the module docstring for ``d_n``, the clipped-reference rule and the fallback.
 
     Args:
-        images: LDR stack ``(B, N, C, H, W)`` in [0, 1].
+        images: LDR stack ``(B, N, C, H, W)`` in [0, 1], or uint8 codes ``z = 255 x`` (converted to ``z / 255``).
         exposure: exposure times ``(B, N)``, > 0.
         response: inverse response LUT ``(B, C, L)`` or ``(C, L)``, >= 0, monotone.
         flow: backward flows to the reference ``(B, N, 2, H, W)`` (``flow.gradient_constancy``) or None (no
@@ -130,9 +130,9 @@ def merge_flow(
         bool, False where some channel kept the reference value for want of a usable consistent frame.
 
     Raises:
-        ShapeError: bad ``images`` / ``flow`` / ``mask`` shapes. DTypeError: non-float images or flow, non-bool
-        mask. ExposureError: bad exposure. ValueRangeError: NaN / Inf or out-of-range values (flow too).
-        ConfigError: bad arguments. DeviceError: mixed devices.
+        ShapeError: bad ``images`` / ``flow`` / ``mask`` shapes. DTypeError: images neither float nor uint8,
+        non-float flow, non-bool mask. ExposureError: bad exposure. ValueRangeError: NaN / Inf or out-of-range
+        values (flow too). ConfigError: bad arguments. DeviceError: mixed devices.
 
     References:
         S. B. Kang, M. Uyttendaele, S. Winder, R. Szeliski, "High dynamic range video", SIGGRAPH 2003 (HDR
@@ -148,6 +148,7 @@ def merge_flow(
     """
     _check_args(reference, weights, sigma_max, fill, estimator)
     lut, mask = check_merge_inputs(images, exposure, response, mask, weights, "channel")
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, _, h, w = images.shape
     ref = _resolve_reference(reference, n)
     if flow is not None:
@@ -220,6 +221,7 @@ def merge_flow(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class MergeFlow(HDROp):
     """Flow-compensated deghosting merge with Kang et al.'s consistency weights (module form of :func:`merge_flow`).

@@ -42,7 +42,9 @@ def merge_robertson(
     the longest otherwise, and ``valid`` is False there (OpenCV returns 0 there).
 
     Args:
-        images: LDR stack ``(B, N, C, H, W)`` in [0, 1].
+        images: LDR stack ``(B, N, C, H, W)`` in [0, 1], or uint8 codes ``z = 255 x`` (8-bit frames as read:
+            merged as the float32 frames ``z / 255``, to float32 rounding; the fast path looks them up in
+            per-code tables, no float copy and no value pass).
         exposure: exposure times ``(B, N)`` in seconds, > 0.
         response: inverse response LUT ``(B, C, L)`` or ``(C, L)``, >= 0.
         mask: optional bool ``(B, N, 1, H, W)`` (broadcastable; 4-D ``(B, 1, H, W)`` applies to every frame).
@@ -53,7 +55,7 @@ def merge_robertson(
         iterations: Granados re-evaluations (ignored otherwise).
 
     Returns:
-        ``(radiance, valid)``: ``(B, C, H, W)`` (dtype of ``images``) and ``(B, 1, H, W)`` bool.
+        ``(radiance, valid)``: ``(B, C, H, W)`` (dtype of ``images``, float32 for codes) and ``(B, 1, H, W)`` bool.
 
     Raises:
         DTypeError, ShapeError, ExposureError, ValueRangeError, DeviceError: bad inputs (as the other merges).
@@ -83,6 +85,7 @@ def merge_robertson(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class MergeRobertson(HDROp):
     """Robertson et al. ML radiance merge (module form of :func:`merge_robertson`).

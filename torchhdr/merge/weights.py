@@ -718,7 +718,7 @@ def frame_weights(
         estimator: ``"linear"`` (merge.linear), ``"log"`` (merge.debevec) or ``"robertson"`` (merge.robertson).
 
     Returns:
-        weights in [0, 1], dtype of ``images``.
+        weights in [0, 1], dtype of ``images`` (float32 for uint8 codes).
 
     Raises:
         The errors of the merges; ConfigError: unknown ``estimator``.
@@ -733,12 +733,14 @@ def frame_weights(
         MERGE_ESTIMATORS,
         check_merge_args,
         check_merge_inputs,
+        codes_to_float,
         general_merge,
     )
 
     check_choice(estimator, "estimator", MERGE_ESTIMATORS)
     noise = check_merge_args(weights, weight_mode, clip_mode, noise, iterations)
     lut, mask = check_merge_inputs(images, exposure, response, mask, weights, weight_mode)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     _, _, w = general_merge(images, exposure, lut, weights=weights, weight_mode=weight_mode, clip_mode=clip_mode,
                             mask=mask, estimator=estimator, noise=noise, iterations=iterations, return_weights=True)
     return w
@@ -753,6 +755,7 @@ def frame_weights(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class FrameWeights(HDROp):
     """Per-frame merge weight maps (module form of :func:`frame_weights`), written to the ``weights`` key.

@@ -15,7 +15,8 @@ shared machine hits all of them alike instead of biasing their ratio:
   ``CalibrateDebevec`` (70 grid samples, its defaults) + ``MergeDebevec`` vs colour-hdri
   ``camera_response_functions_Debevec1997`` (its defaults: Grossberg 2003 histogram sampling, 1000 samples) +
   ``image_stack_to_HDRI``.
-* ``merge``: the three mergers given the same (true) inverse response.
+* ``merge``: the three mergers given the same (true) inverse response. ``merge_u8``: the same, with torchhdr
+  given the frames as uint8 codes ``(B, N, 3, H, W)`` (the bytes OpenCV is given).
 * ``tonemap``: torchhdr ``tonemap_reinhard2002`` (Reinhard et al. 2002, global photographic operator, sRGB encoded)
   vs OpenCV ``TonemapReinhard`` (Reinhard & Devlin 2005 photoreceptor operator, gamma 2.2) vs colour-hdri
   ``tonemapping_operator_Reinhard2004`` (Reinhard & Devlin, linear output) -- different operator variants of similar
@@ -126,7 +127,7 @@ SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
 ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf", "align_mtb", "align_row_column",
-           "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "fuse_mertens_u8", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
+           "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "fuse_mertens_u8", "merge_u8", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -276,6 +277,7 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
 
     # ---- torchhdr
     needs = {"calibrate_merge": ("calibrate_debevec", "merge_debevec"), "merge": ("merge_debevec",),
+             "merge_u8": ("merge_debevec",),
              "tonemap": ("tonemap_reinhard2002",), "robertson": ("calibrate_robertson",),
              "imf": ("imf_histogram",),
              "pipeline": ("calibrate_debevec", "merge_debevec", "tonemap_reinhard2002")}[op]
@@ -299,6 +301,12 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
             with torch.inference_mode():
                 return merge_debevec(imgs, exp, lut)[0]
 
+        codes = imgs.mul(255.0).round_().to(torch.uint8) if op == "merge_u8" else None  # exact: 8-bit stack
+
+        def t_merge_u8(_):
+            with torch.inference_mode():
+                return merge_debevec(codes, exp, lut)[0]
+
         def t_tonemap(_):
             with torch.inference_mode():
                 return tonemap_reinhard2002(s.t_radiance)
@@ -317,7 +325,8 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
             with torch.inference_mode():
                 return fns["imf_histogram"](imgs)
 
-        fn = {"calibrate_merge": t_cal_merge, "merge": t_merge, "tonemap": t_tonemap, "pipeline": t_pipeline,
+        fn = {"calibrate_merge": t_cal_merge, "merge": t_merge, "merge_u8": t_merge_u8, "tonemap": t_tonemap,
+              "pipeline": t_pipeline,
               "robertson": t_robertson, "imf": t_imf}[op]
         calls["torchhdr"] = (nothing, fn)
 
@@ -357,7 +366,8 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
         def c_robertson(_):
             return [rob.process(imgs, s.cv_times) for imgs in s.cv_stacks]
 
-        fn = {"calibrate_merge": c_cal_merge, "merge": c_merge, "tonemap": c_tonemap, "pipeline": c_pipeline,
+        fn = {"calibrate_merge": c_cal_merge, "merge": c_merge, "merge_u8": c_merge, "tonemap": c_tonemap,
+              "pipeline": c_pipeline,
               "robertson": c_robertson}[op]
         calls["opencv"] = (nothing, fn)
 
@@ -407,6 +417,7 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
         table = {
             "calibrate_merge": (stacks_setup, co_cal_merge),
             "merge": (stacks_setup, co_merge),
+            "merge_u8": (stacks_setup, co_merge),
             "tonemap": (nothing, co_tonemap),
             "pipeline": (stacks_setup, co_pipeline),
         }
@@ -756,7 +767,7 @@ def quality(op: str, lib: str, s: Scene, out: Any) -> dict[str, float]:
         return {"inverse_crf_rmse": float(np.mean([_lut_rmse(s, g) for g in luts]))}
     rgb = _to_rgb_list(lib, out, s.batch)
     q = {"finite_fraction": float(np.mean([np.isfinite(x).mean() for x in rgb]))}
-    if op in ("calibrate_merge", "merge"):
+    if op in ("calibrate_merge", "merge", "merge_u8"):
         q["log2_radiance_rmse_stops"] = radiance_error_stops(s, rgb)
     else:
         fin = [x[np.isfinite(x)] for x in rgb]
@@ -772,7 +783,7 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
     """(what, limit): the speed target that applies to a row, or None."""
     if op == "calibrate_merge" and size == "1024x768":
         return "ratio_opencv", 1.0
-    if op == "merge" and size == "4000x3000":
+    if op in ("merge", "merge_u8") and size == "4000x3000":
         return "ratio_opencv", 1.0
     if op == "tonemap":
         return "ratio_opencv", 1.0
@@ -798,6 +809,7 @@ def target_for(op: str, size: str) -> tuple[str, float] | None:
 NOTES = {
     "calibrate_merge": "ours/cv2: 70 grid samples; colour-hdri: Grossberg2003 1000 histogram samples",
     "merge": "same true inverse response given to all",
+    "merge_u8": "merge_debevec on uint8 codes (the bytes cv2 gets); same true inverse response given to all",
     "tonemap": "ours Reinhard2002 global+sRGB; cv2 Reinhard-Devlin gamma 2.2; colour Reinhard2004 linear",
     "tonemap_drago": "tonemap_drago2003 preset drago_opencv vs cv2.createTonemapDrago() (same algorithm)",
     "robertson": "Robertson 2003 calibration, defaults of both (30 iterations, threshold 0.01)",

@@ -203,7 +203,7 @@ def weighted_merge(
     pick = None
     if dev.type == "cpu":
         sl, ll = short_idx.tolist(), exposure.argmax(dim=1).tolist()
-        pick = (sl, ll, len(set(sl)) == 1 and len(set(ll)) == 1)
+        pick = (sl, ll, len(set(sl)) == 1 and len(set(ll)) == 1, set(sl) | set(ll))
     tab_short = tab[short_idx, torch.arange(b, device=dev)]  # (B, C, L)
     mid = 0.5 * (n_levels - 1)
     m0 = math.floor(mid)
@@ -235,11 +235,13 @@ def weighted_merge(
         r1 = min(h, r0 + rows)
         acc = wsum = wmax = fb_short = fb_long = None
         for i in range(n_frames):
-            if codes:  # three gathers of the per-code tables (no interpolation, no log, no weight arithmetic)
+            if codes:  # gathers of the per-code tables (no interpolation, no log, no weight arithmetic)
                 idx = images[:, i, :, r0:r1].to(torch.int32).add_(lv["offset"]).view(-1)
-                val = lv["value"][i].index_select(0, idx).view(b, c, -1, w)
-                wc = lv["weight"].index_select(0, idx).view_as(val)
-                term = lv["term"][i].index_select(0, idx).view_as(val) if log_domain else val
+                wc = lv["weight"].index_select(0, idx).view(b, c, -1, w)
+                # g(Z) / t itself only where a fallback candidate or the linear term needs it (a gather is slow)
+                val = (lv["value"][i].index_select(0, idx).view_as(wc)
+                       if not log_domain or pick is None or i in pick[3] else None)
+                term = lv["term"][i].index_select(0, idx).view_as(wc) if log_domain else val
             else:
                 z = images[:, i, :, r0:r1].to(dt)
                 if clamp_inputs:
@@ -256,34 +258,45 @@ def weighted_merge(
             wi = wc.sum(dim=1, keepdim=True) if weight_mode == "mean" else wc
             if acc is None:
                 acc = wi * term
-                wsum = wi.clone()
+                wsum = wi if write_direct else wi.clone()  # wi is a fresh tensor; autograd saved it for acc
                 wmax = wc.detach().clone() if track_max else None
-                fb_short = fb_long = val
-                if pick is not None and not pick[2]:  # two buffers of their own, written per stack below
-                    fb_short, fb_long = val.clone(), val.clone()
             else:
                 acc.addcmul_(wi, term)
                 wsum.add_(wi)
                 if wmax is not None:
                     torch.maximum(wmax, wc.detach(), out=wmax)
-                if pick is None:  # fallback candidates: a lerp with 0/1 weights selects exactly, without a sync
+            # fallback candidates: g(Z) / t of each stack's shortest and longest frame
+            if pick is None:  # a lerp with 0/1 weights selects exactly, without a sync
+                if i == 0:
+                    fb_short = fb_long = val
+                else:
                     fb_short = torch.lerp(fb_short, val, is_short[:, i].view(b, 1, 1, 1))
                     fb_long = torch.lerp(fb_long, val, is_long[:, i].view(b, 1, 1, 1))
-                elif pick[2]:  # one shortest / longest frame for every stack: keep a reference, no pass
-                    fb_short = val if i == pick[0][0] else fb_short
-                    fb_long = val if i == pick[1][0] else fb_long
-                else:  # per stack: copy its slice (fb_* are this block's own clones)
-                    for bi in range(b):
-                        if pick[0][bi] == i:
-                            fb_short[bi] = val[bi]
-                        if pick[1][bi] == i:
-                            fb_long[bi] = val[bi]
+            elif pick[2]:  # one shortest / longest frame for every stack: keep a reference, no pass
+                fb_short = val if i == pick[0][0] else fb_short
+                fb_long = val if i == pick[1][0] else fb_long
+            else:  # per stack: copy its slice into this block's own buffers
+                if i == 0:
+                    fb_short, fb_long = torch.empty_like(wc), torch.empty_like(wc)
+                for bi in range(b):
+                    if pick[0][bi] == i:
+                        fb_short[bi] = val[bi]
+                    if pick[1][bi] == i:
+                        fb_long[bi] = val[bi]
+        # > 0 where the channel has an informative frame
+        flags = wmax.sub_(floor) if wmax is not None else wsum.detach()
+        if write_direct and pick is not None and bool(flags.amin() > 0):  # CPU, a block without fallbacks
+            dst = radiance[:, :, r0:r1]
+            torch.div(acc, wsum.clamp_min_(tiny), out=dst)  # what the lerp below gives with every flag 1
+            if log_domain:
+                dst.clamp_max_(log_max).exp_()
+            valid[:, :, r0:r1] = True
+            continue
         est = acc / wsum.clamp_min(tiny)
         if log_domain:
             est = torch.exp(est.clamp_max(log_max))
         # 1.0 where the channel has an informative frame, else 0.0 (float flags: bool ops are slow on CPU)
-        flags = wmax.sub_(floor) if wmax is not None else wsum.detach().clone()
-        informative = flags.sign_().clamp_min_(0.0)
+        informative = (flags if wmax is not None else flags.clone()).sign_().clamp_min_(0.0)
         saturated_side = fb_short.detach().sub(sat_threshold).sign_().add_(1.0).clamp_max_(1.0)
         fallback = torch.lerp(fb_long, fb_short, saturated_side)
         if write_direct:

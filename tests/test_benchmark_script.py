@@ -102,7 +102,7 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
     sizes = data["args"]["sizes"]
     expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf",
                                       "align_mtb", "align_row_column", "align_mtb_u8", "align_row_column_u8",
-                                      "fuse_mertens", "fuse_mertens_u8", "patchmatch", "deghost_flow",
+                                      "fuse_mertens", "fuse_mertens_u8", "merge_u8", "patchmatch", "deghost_flow",
                                       "deghost_sen2012") for size in sizes}
     expected |= {("batch B=1", data["args"]["batch_size"]), (f"batch B={data['args']['batch']}",
                                                             data["args"]["batch_size"])}

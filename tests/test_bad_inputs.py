@@ -41,7 +41,7 @@ def _ops():
     "images, exposure, err, msg",
     [
         (IMAGES[0], EXPOSURE, ShapeError, r"5-D tensor \(B, N, C, H, W\), got shape \(3, 3, 8, 8\)"),
-        ((IMAGES * 255).to(torch.uint8), EXPOSURE, DTypeError, "floating-point.*uint8"),
+        ((IMAGES * 255).to(torch.int16), EXPOSURE, DTypeError, "floating-point.*int16"),
         (IMAGES.clone().index_fill_(3, torch.tensor([2]), float("nan")), EXPOSURE, ValueRangeError, "NaN"),
         (IMAGES.clone().index_fill_(3, torch.tensor([2]), float("inf")), EXPOSURE, ValueRangeError, "Inf|<= 1"),
         (IMAGES, torch.tensor([[0.25, 0.0, 4.0]]), ExposureError, "> 0"),

@@ -314,3 +314,24 @@ def test_uint8_codes_merge_like_their_float_frames(levels, device):
     (gx,) = torch.autograd.grad(merge_debevec(x, exposure, g)[0].sum(), g)
     assert bool(gz.abs().sum() > 0)
     torch.testing.assert_close(gz, gx, rtol=1e-5, atol=1e-6)
+
+
+def test_sync_free_device_path_equals_the_host_path(monkeypatch):
+    """Off the CPU the fast path picks the fallback frames with 0/1 lerps and blends every block (no host sync); on
+    CPU it picks them on the host and writes fallback-free blocks directly. Both give the same merge (emulated on
+    CPU), for float frames and codes, one or several stacks with different frame orders, saturated pixels."""
+    images, exposure, lut = random_stack(b=3, n=4, h=6, w=9, dtype=torch.float32)
+    exposure = torch.tensor([[0.5, 0.01, 2.0, 0.1], [3.0, 0.2, 0.05, 1.0], [0.5, 0.01, 2.0, 0.1]])
+    images[:, :, :, 0, 0] = 1.0
+    images[:, :, :, 1, 1] = 0.0
+    codes = images.mul(255.0).round_().to(torch.uint8)
+    cases = [(x, e) for x in (images, codes) for e in (exposure, exposure[:1].expand(3, 4).contiguous())]
+    cases += [(codes[:1], exposure[:1]), (images[:1, :, :, 2:, 2:], exposure[:1])]  # one stack; no fallback at all
+    for kind, fn in MERGES.items():
+        for x, e in cases:
+            for weights in ("hat", "opencv"):
+                host = fn(x, e, lut, weights=weights)
+                monkeypatch.setattr(_engine, "_host_syncs_free", lambda device: False)
+                device = fn(x, e, lut, weights=weights)
+                monkeypatch.undo()
+                assert torch.equal(host[0], device[0]) and torch.equal(host[1], device[1]), (kind, weights)

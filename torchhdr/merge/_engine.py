@@ -201,7 +201,7 @@ def weighted_merge(
     is_long = torch.nn.functional.one_hot(exposure.argmax(dim=1), n_frames).to(dt)
     # on CPU the frame indices are read once (no device to sync) and the candidates picked without a pass
     pick = None
-    if dev.type == "cpu":
+    if _host_syncs_free(dev):
         sl, ll = short_idx.tolist(), exposure.argmax(dim=1).tolist()
         pick = (sl, ll, len(set(sl)) == 1 and len(set(ll)) == 1, set(sl) | set(ll))
     tab_short = tab[short_idx, torch.arange(b, device=dev)]  # (B, C, L)
@@ -306,6 +306,12 @@ def weighted_merge(
             radiance[:, :, r0:r1] = est.clamp_max(out_max) if out_max < finfo.max else est
         valid[:, :, r0:r1] = informative.amin(dim=1, keepdim=True) > 0.5
     return radiance, valid
+
+
+def _host_syncs_free(device: torch.device) -> bool:
+    """Whether reading a small tensor on the host costs nothing (CPU): the fast path then picks the fallback frames
+    and skips fallback-free blocks with host decisions; elsewhere it stays sync-free (0/1 lerps)."""
+    return device.type == "cpu"
 
 
 def _fast_weights(z: torch.Tensor, pos: torch.Tensor, weights: str, reuse_pos: bool) -> torch.Tensor:

@@ -10,7 +10,12 @@ Both merges estimate, per pixel and channel, ``E = sum_n w_n f(g(Z_n) / t_n) / s
 * the image is processed in blocks of rows (about 2^17 values per CPU thread, whole images on GPU) so that every
   temporary stays in cache; the blocks are written into preallocated outputs (autograd records the slice copies, so the
   result stays differentiable);
-* nothing of size ``(B, N, C, H, W)`` is materialised beyond the input itself.
+* nothing of size ``(B, N, C, H, W)`` is materialised beyond the input itself;
+* uint8 codes ``z`` (8-bit frames as read) are looked up in per-code tables of ``g(Z) / t_n``, its log and the
+  weight, made by the same operations on the 256 float values ``z / 255`` (:func:`_code_tables`): no interpolation,
+  log or weight arithmetic per pixel and no value pass; the other paths convert codes to those floats;
+* on CPU (:func:`_host_syncs_free`) the shortest / longest frame of each stack is picked on the host and a block
+  in which every channel has an informative frame is written as ``acc / wsum`` without the fallback blend.
 
 Saturation safety: a frame is *informative* for a pixel and channel when its (unmasked) weight is above the
 weighting function's clip floor (:func:`~torchhdr.merge.weights.weight_floor`: 0 for the hat, i.e. ``0 < Z < 1``;

@@ -62,7 +62,9 @@ CODES_OPS = [n for n in OPS if get_op(n).codes]
 
 def test_codes_ops_are_the_ones_that_take_8_bit_stacks():
     assert set(CODES_OPS) == {"align.mtb", "align.row_column", "fusion.mertens", "fusion.mertens_weights",
-                              "merge.debevec", "merge.linear", "merge.robertson", "merge.weights", "merge.flow"}
+                              "merge.debevec", "merge.linear", "merge.robertson", "merge.weights", "merge.flow",
+                              "calibration.debevec", "calibration.robertson", "calibration.mitsunaga_nayar",
+                              "calibration.grossberg_nayar", "calibration.lee", "calibration.badki"}
 
 
 @pytest.mark.parametrize("name", CODES_OPS)
@@ -83,7 +85,15 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     extra = {"exposure": stack.exposure, "response": stack.inverse_response}
     assert spec.inputs[0] == "images" and set(spec.inputs[1:]) <= set(extra)
     args = [extra[k] for k in spec.inputs[1:]]
-    op = build_op(name)
+    config = {}
+    if name == "calibration.grossberg_nayar":  # needs the real inverse EMoR basis
+        from .conftest import DATA
+
+        path = DATA / "crf" / "emor" / "invemor.txt"
+        if not path.is_file():
+            pytest.skip(f"real test data missing: {path}")
+        config = {"basis": str(path)}
+    op = build_op(name, config)
     with torch.inference_mode():
         got, want = op(z, *args), op(z.to(torch.float32) / 255.0, *args)
     got, want = (got, want) if isinstance(got, tuple) else ((got,), (want,))

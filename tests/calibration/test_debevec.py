@@ -345,7 +345,7 @@ def test_bad_inputs():
     with pytest.raises(ShapeError, match=r"5-D tensor \(B, N, C, H, W\)"):
         calibrate_debevec(x[0], t)
     with pytest.raises(DTypeError, match="floating-point"):
-        calibrate_debevec((x * 255).to(torch.uint8), t)
+        calibrate_debevec((x * 255).to(torch.int16), t)
     with pytest.raises(ValueRangeError, match="<= 1"):
         calibrate_debevec(x * 2.0, t)
     nan = x.clone()

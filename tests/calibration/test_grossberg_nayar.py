@@ -325,7 +325,7 @@ def test_bad_inputs(basis):
     with pytest.raises(ValueRangeError):
         calibrate_grossberg_nayar(bad, t, basis=basis)
     with pytest.raises(DTypeError):
-        calibrate_grossberg_nayar((x * 255).to(torch.uint8), t, basis=basis)
+        calibrate_grossberg_nayar((x * 255).to(torch.int16), t, basis=basis)
     with pytest.raises(DTypeError, match="bool"):
         calibrate_grossberg_nayar(x, t, torch.ones(1, 5, 1, 48, 64), basis=basis)
     with pytest.raises(ShapeError):

@@ -154,7 +154,7 @@ def test_bad_inputs():
     with pytest.raises(ShapeError, match=r"\(B, N, C, H, W\)"):
         calibrate_mitsunaga_nayar(x[0], t)
     with pytest.raises(DTypeError, match="floating-point"):
-        calibrate_mitsunaga_nayar((x * 255).to(torch.uint8), t)
+        calibrate_mitsunaga_nayar((x * 255).to(torch.int16), t)
     nan = x.clone()
     nan[0, 0, 0, 0, 0] = float("nan")
     with pytest.raises(ValueRangeError, match="NaN"):

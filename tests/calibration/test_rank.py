@@ -190,7 +190,7 @@ def test_lee_bad_inputs():
     with pytest.raises(ExposureError):
         calibrate_lee(s.images, torch.tensor([[1.0, -1.0, 2.0]]))
     with pytest.raises(DTypeError):
-        calibrate_lee((s.images * 255).to(torch.uint8), s.exposure)
+        calibrate_lee((s.images * 255).to(torch.int16), s.exposure)
     with pytest.raises(ValueRangeError):
         calibrate_lee(torch.ones_like(s.images), s.exposure)  # all saturated: no valid rows
     for bad in ({"degree": 1}, {"group_size": 1}, {"low": 0.9, "high": 0.1}, {"iterations": 0},

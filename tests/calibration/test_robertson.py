@@ -305,7 +305,7 @@ def test_bad_inputs():
     with pytest.raises(ShapeError, match=r"5-D tensor \(B, N, C, H, W\)"):
         calibrate_robertson(x[0], t)
     with pytest.raises(DTypeError, match="floating-point"):
-        calibrate_robertson((x * 255).to(torch.uint8), t)
+        calibrate_robertson((x * 255).to(torch.int16), t)
     nan = x.clone()
     nan[0, 0, 0, 0, 0] = float("nan")
     with pytest.raises(ValueRangeError, match="NaN"):

@@ -282,8 +282,9 @@ def test_run_fuse_mertens_needs_no_exposure_times_and_saves_its_weights(tmp_path
 
 
 def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_them(tmp_path):
-    """takes_codes: fusion (and MTB + fusion) pipelines get 8-bit stacks as uint8 codes, anything with a step that
-    reads ``images`` as floats (merges, warps, renamed inputs) gets float32; the fused result is the same."""
+    """takes_codes: fusion (and MTB + fusion) and calibrate + merge pipelines get 8-bit stacks as uint8 codes,
+    anything with a step that reads ``images`` as floats (warps, flow, renamed inputs) gets float32; the fused
+    result is the same, the merged one the same to float32 rounding."""
     from torchhdr.cli.main import run_stacks, takes_codes
     from torchhdr.fusion import fuse_mertens
 
@@ -291,7 +292,9 @@ def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_the
     mtb_fuse = {"version": 1, "inputs": ["images"], "steps": [{"op": "align.mtb"}, {"op": "fusion.mertens"}],
                 "outputs": ["ldr", "shifts"]}
     assert takes_codes(Pipeline.from_config(mtb_fuse))
-    for name in ("merge_debevec", "merge_debevec_aligned", "deghost_flow"):
+    for name in ("merge_debevec", "merge_robertson", "merge_granados"):
+        assert takes_codes(Pipeline.from_config(name)), name
+    for name in ("merge_debevec_aligned", "deghost_flow"):
         assert not takes_codes(Pipeline.from_config(name)), name
     renamed = {"version": 1, "inputs": ["images", "ldr"], "outputs": ["weights"],
                "steps": [{"op": "fusion.mertens_weights", "in": {"images": "ldr"}}, {"op": "fusion.mertens_weights",
@@ -309,7 +312,13 @@ def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_the
     merged: dict = {}
     run_stacks(Pipeline.from_config("merge_debevec"), [folder], tmp_path / "o2", device=torch.device("cpu"),
                progress=False, collect=merged)
-    assert merged["s"]["images"].dtype == torch.float32
+    assert merged["s"]["images"].dtype == torch.uint8
+    floats = Pipeline.from_config("merge_debevec")({"images": frames, "exposure": merged["s"]["exposure"][None]})
+    torch.testing.assert_close(merged["s"]["radiance"], floats["radiance"][0], rtol=2e-6, atol=0.0)
+    aligned: dict = {}
+    run_stacks(Pipeline.from_config("merge_debevec_aligned"), [folder], tmp_path / "o3", device=torch.device("cpu"),
+               progress=False, collect=aligned)
+    assert aligned["s"]["images"].dtype == torch.float32
 
 
 def test_run_fuse_mertens_opencv_preset_on_real_frames_matches_cv2(data_dir, tmp_path):

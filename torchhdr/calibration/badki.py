@@ -37,8 +37,9 @@ from ..core.checks import (
     check_int,
     check_positive,
     check_same_device,
-    check_stack,
+    check_frames,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from .rank import check_number, check_window, finish_rank_response, reject_outliers, resolve_ambiguity, solve_rank
@@ -168,7 +169,8 @@ def calibrate_badki(
     :func:`~torchhdr.calibration.exposure.estimate_exposure_ratios` ``(images, response)``).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``; frames need not be aligned pixel for pixel
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``; frames need not be aligned pixel for pixel
             (IMFs read histograms), but a global camera motion should be removed first (the robust IMF reads a joint
             histogram).
         exposure: optional exposure times ``(B, N)`` (relative values allowed), positive and distinct; frames are
@@ -213,7 +215,8 @@ def calibrate_badki(
     """
     _check_args(imf, group_size, degree, iterations, monotonicity, min_levels, low, high, outlier_rounds, alpha,
                 beta, seed, levels)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c = images.shape[:3]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")
@@ -288,6 +291,7 @@ def calibrate_badki(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class CalibrateBadki(HDROp):
     """Badki et al. (2015) calibration for dynamic scenes: robust IMFs + rank minimisation -> inverse response.

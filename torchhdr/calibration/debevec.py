@@ -28,8 +28,9 @@ from ..core.checks import (
     check_positive,
     check_range,
     check_same_device,
-    check_stack,
+    check_frames,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ExposureError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..merge.weights import weights_hat
@@ -369,7 +370,8 @@ def calibrate_debevec(
     weights="colour"``.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``; values are quantised to
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``; values are quantised to
             ``round(Z (L - 1))``.
         exposure: exposure times ``(B, N)`` in seconds (relative values are fine), positive and distinct per stack.
         samples: number of sample pixels (grid: about this many; random: exactly; histogram: CDF levels).
@@ -403,7 +405,8 @@ def calibrate_debevec(
         torch.Size([1, 3, 256])
     """
     _check_args(samples, sampling, smoothness, levels, weights, seed)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n = images.shape[:2]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")
@@ -442,6 +445,7 @@ def _check_args(samples, sampling, smoothness, levels, weights, seed) -> None:
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class CalibrateDebevec(HDROp):
     """Debevec & Malik (1997) camera response calibration: stack + exposure times -> inverse response LUT.

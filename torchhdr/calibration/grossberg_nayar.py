@@ -49,9 +49,10 @@ from ..core.checks import (
     check_positive,
     check_probability,
     check_same_device,
-    check_stack,
+    check_frames,
     check_values,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from ..imf.histogram import level_histograms, match_histograms
@@ -200,7 +201,8 @@ def grossberg_nayar_imfs(
     scene; this uses pixel positions (the frames must then be aligned where the mask is True).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``, frames in any order.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``, frames in any order.
         exposure: exposure times ``(B, N)``, positive and distinct per stack.
         mask: optional bool ``(B, N, 1, H, W)`` (or broadcastable to ``(B, N, C, H, W)``), True = valid.
         levels: number of levels ``L >= 3``.
@@ -225,7 +227,8 @@ def grossberg_nayar_imfs(
         (torch.Size([1, 2, 1, 256]), [[2.0, 0.5]])
     """
     levels, low, high = _check_imf_args(levels, low, high)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n = images.shape[:2]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")
@@ -410,7 +413,8 @@ def calibrate_grossberg_nayar(
     ``O(B N C L M)``. Host syncs: the value checks and two checks that every stack and channel was solvable.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``, frames in any order.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``, frames in any order.
         exposure: exposure times ``(B, N)`` in seconds (or relative), positive and distinct per stack.
         mask: optional bool ``(B, N, 1, H, W)``, True = valid; a pixel counts for a pair of frames where it is valid
             in both (see :func:`grossberg_nayar_imfs`).
@@ -454,7 +458,8 @@ def calibrate_grossberg_nayar(
         (torch.Size([1, 3, 256]), True)
     """
     _check_args(coefficients, smoothness, ridge, levels, low, high)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, c = images.shape[0], images.shape[2]
     _, _, hinv = _basis_tensors(basis, images)
     if coefficients > hinv.shape[0]:
@@ -522,6 +527,7 @@ def _resolve_basis(basis: Any) -> Any:
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class CalibrateGrossbergNayar(HDROp):
     """Grossberg & Nayar calibration from intensity mapping functions with the EMoR prior (no correspondences).

@@ -35,9 +35,10 @@ from ..core.checks import (
     check_ndim,
     check_positive,
     check_same_device,
-    check_stack,
+    check_frames,
     check_values,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ExposureError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from .models import polynomial_lut, project_monotone
@@ -247,7 +248,8 @@ def calibrate_mitsunaga_nayar(
     (:func:`~torchhdr.calibration.models.project_monotone`) and divided by its value at ``z_mid``.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``.
         exposure: exposure times ``(B, N)`` in seconds (relative values allowed), positive and distinct per stack.
         order: polynomial order ``K >= 1``.
         samples: requested number of grid samples (>= 1; see :func:`~torchhdr.calibration.sampling.grid_points`).
@@ -285,7 +287,8 @@ def calibrate_mitsunaga_nayar(
         (torch.Size([1, 3, 32]), True)
     """
     _check_args(order, samples, max_iter, tol, refine_ratios, ratio_update, levels)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c = images.shape[:3]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")
@@ -319,6 +322,7 @@ def calibrate_mitsunaga_nayar(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class CalibrateMitsunagaNayar(HDROp):
     """Mitsunaga & Nayar (1999) radiometric self-calibration: stack + (rough) exposure times -> inverse response.

@@ -36,8 +36,9 @@ from ..core.checks import (
     check_int,
     check_positive,
     check_same_device,
-    check_stack,
+    check_frames,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from .models import project_monotone
@@ -407,7 +408,8 @@ def calibrate_lee(
     by the outlier rejection (see :func:`~torchhdr.calibration.badki.calibrate_badki` for dynamic scenes).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``, aligned.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``, aligned.
         exposure: exposure times ``(B, N)`` (relative values allowed), positive and distinct per stack.
         group_size: frames per observation matrix (>= 2; every consecutive run), or None (Lee's single matrix).
         degree: polynomial degree ``n >= 2``.
@@ -440,7 +442,8 @@ def calibrate_lee(
         (torch.Size([1, 1, 256]), True)
     """
     _check_args(group_size, degree, samples, iterations, monotonicity, min_rows, low, high, outlier_rounds, levels)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c = images.shape[:3]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")
@@ -514,6 +517,7 @@ def calibrate_lee(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class CalibrateLee(HDROp):
     """Lee et al. (2013) rank-minimisation calibration on pixel correspondences: stack + times -> inverse response.

@@ -36,8 +36,9 @@ from ..core.checks import (
     check_int,
     check_positive,
     check_same_device,
-    check_stack,
+    check_frames,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from ..merge.weights import weights_hat
@@ -130,7 +131,8 @@ def calibrate_robertson(
     finalize=False`` (preset ``robertson_opencv``; OpenCV's channels are BGR).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], ``N >= 2``; values are quantised to
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``),
+            ``N >= 2``; values are quantised to
             ``round(Z (L - 1))``.
         exposure: exposure times ``(B, N)`` in seconds, positive and distinct per stack.
         max_iter: maximum number of iterations (>= 1).
@@ -165,7 +167,8 @@ def calibrate_robertson(
         (torch.Size([1, 3, 32]), True)
     """
     _check_args(max_iter, threshold, levels, weights, finalize)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c = images.shape[:3]
     if n < 2:
         raise ShapeError(f"images: expected at least 2 exposures (N >= 2) to calibrate, got shape {tuple(images.shape)}")
@@ -317,6 +320,7 @@ def _check_args(max_iter, threshold, levels, weights, finalize) -> None:
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class CalibrateRobertson(HDROp):
     """Robertson, Borman & Stevenson (2003) camera response calibration: stack + exposure times -> inverse response.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["eps", "tiny", "safe_log", "safe_div", "accum_dtype", "lstsq_scale"]
+__all__ = ["eps", "tiny", "safe_log", "safe_div", "accum_dtype", "lstsq_scale", "codes_to_float"]
 
 
 def eps(dtype: torch.dtype) -> float:
@@ -41,3 +41,9 @@ def lstsq_scale(estimate: torch.Tensor, reference: torch.Tensor, dims: tuple[int
     num = (estimate * reference).sum(dim=dims, keepdim=True)
     den = (estimate * estimate).sum(dim=dims, keepdim=True)
     return safe_div(num, den, fill=1.0)
+
+
+def codes_to_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 codes ``z`` (8-bit frames as read) as the float32 frames ``z / 255`` they stand for; any other stack is
+    returned unchanged (for ops that take codes by converting them: exactly the float frames' result)."""
+    return images.to(torch.float32).div_(255.0) if images.dtype == torch.uint8 else images

@@ -52,7 +52,7 @@ from ..core.checks import (
     value_checks_enabled,
 )
 from ..core.errors import ConfigError
-from ..core.numerics import accum_dtype
+from ..core.numerics import accum_dtype, codes_to_float
 from .weights import (
     _CROSS_FRAME,
     _OPENCV_EPS,
@@ -69,7 +69,6 @@ __all__ = [
     "MERGE_WEIGHT_MODES",
     "check_merge_args",
     "check_merge_inputs",
-    "codes_to_float",
     "general_merge",
     "merge",
     "weighted_merge",
@@ -135,11 +134,6 @@ def check_merge_inputs(
         mask = check_mask(mask, (b, n, c, h, w), "mask")
         check_same_device("images", images, "mask", mask)
     return lut, mask
-
-
-def codes_to_float(images: torch.Tensor) -> torch.Tensor:
-    """uint8 codes ``z`` as the float32 frames ``z / 255`` they stand for (other stacks unchanged)."""
-    return images.to(torch.float32).div_(255.0) if images.dtype == torch.uint8 else images
 
 
 def _is_row_major(x: torch.Tensor) -> bool:

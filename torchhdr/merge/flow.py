@@ -43,7 +43,8 @@ from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
 from ..imf.reexpose import _resolve_reference
-from ._engine import check_merge_inputs, codes_to_float
+from ..core.numerics import codes_to_float
+from ._engine import check_merge_inputs
 from .weights import MERGE_WEIGHTS, merge_weights, response_at, weight_floor
 
 __all__ = ["FLOW_FILLS", "MergeFlow", "consistency_weight", "merge_flow"]

@@ -733,9 +733,9 @@ def frame_weights(
         MERGE_ESTIMATORS,
         check_merge_args,
         check_merge_inputs,
-        codes_to_float,
         general_merge,
     )
+    from ..core.numerics import codes_to_float
 
     check_choice(estimator, "estimator", MERGE_ESTIMATORS)
     noise = check_merge_args(weights, weight_mode, clip_mode, noise, iterations)

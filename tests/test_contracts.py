@@ -64,7 +64,8 @@ def test_codes_ops_are_the_ones_that_take_8_bit_stacks():
     assert set(CODES_OPS) == {"align.mtb", "align.row_column", "fusion.mertens", "fusion.mertens_weights",
                               "merge.debevec", "merge.linear", "merge.robertson", "merge.weights", "merge.flow",
                               "calibration.debevec", "calibration.robertson", "calibration.mitsunaga_nayar",
-                              "calibration.grossberg_nayar", "calibration.lee", "calibration.badki"}
+                              "calibration.grossberg_nayar", "calibration.lee", "calibration.badki", "imf.histogram",
+                              "imf.reexpose", "imf.robust", "flow.gradient_constancy", "deghost.sen2012"}
 
 
 @pytest.mark.parametrize("name", CODES_OPS)
@@ -85,6 +86,7 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     extra = {"exposure": stack.exposure, "response": stack.inverse_response}
     assert spec.inputs[0] == "images" and set(spec.inputs[1:]) <= set(extra)
     args = [extra[k] for k in spec.inputs[1:]]
+    kwargs = {k: extra[k] for k in spec.optional_inputs if k in extra}  # e.g. imf.reexpose's response
     config = {}
     if name == "calibration.grossberg_nayar":  # needs the real inverse EMoR basis
         from .conftest import DATA
@@ -95,7 +97,7 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
         config = {"basis": str(path)}
     op = build_op(name, config)
     with torch.inference_mode():
-        got, want = op(z, *args), op(z.to(torch.float32) / 255.0, *args)
+        got, want = op(z, *args, **kwargs), op(z.to(torch.float32) / 255.0, *args, **kwargs)
     got, want = (got, want) if isinstance(got, tuple) else ((got,), (want,))
     for g, w in zip(got, want):
         assert g.dtype == w.dtype and g.shape == w.shape

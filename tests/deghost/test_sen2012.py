@@ -245,7 +245,7 @@ def test_bad_inputs():
     with pytest.raises(ShapeError, match="B, N, C, H, W"):
         deghost_sen2012(z[:, 0], t, g)
     with pytest.raises(DTypeError):
-        deghost_sen2012((z * 255).to(torch.uint8), t, g)
+        deghost_sen2012((z * 255).to(torch.int16), t, g)  # (uint8 codes are taken)
     with pytest.raises(ValueRangeError):
         deghost_sen2012(z * 2.0, t, g)
     with pytest.raises(ExposureError, match="exposure"):

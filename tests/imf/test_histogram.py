@@ -237,7 +237,7 @@ def test_bad_inputs():
     with pytest.raises(ShapeError, match=r"expected a 5-D tensor"):
         imf_histogram(x[0])
     with pytest.raises(DTypeError, match=r"floating-point"):
-        imf_histogram((x * 255).to(torch.uint8))
+        imf_histogram((x * 255).to(torch.int16))  # (uint8 codes are taken)
     with pytest.raises(ValueRangeError, match=r"<= 1"):
         imf_histogram(x * 2)
     bad = x.clone()

@@ -380,7 +380,7 @@ def test_bad_inputs():
     with pytest.raises(ShapeError, match=r"expected a 5-D tensor"):
         imf_robust(x[0])
     with pytest.raises(DTypeError, match=r"floating-point"):
-        imf_robust((x * 255).to(torch.uint8))
+        imf_robust((x * 255).to(torch.int16))  # (uint8 codes are taken)
     with pytest.raises(ValueRangeError, match=r"<= 1"):
         imf_robust(x * 2)
     with pytest.raises(ShapeError, match=r"mask: expected a shape broadcastable"):

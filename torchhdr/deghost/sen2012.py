@@ -45,9 +45,10 @@ from ..core.checks import (
     check_probability,
     check_response,
     check_same_device,
-    check_stack,
+    check_frames,
     check_tensor,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..patchmatch.search import patchmatch_search, upsample_nnf
@@ -198,7 +199,7 @@ def sen2012_sources(images: torch.Tensor, exposure: torch.Tensor, response: torc
     saturated and darkening a black one stays black, both correct.
 
     Args:
-        images: ``(B, N, C, H, W)`` in [0, 1].
+        images: ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``).
         exposure: ``(B, N)`` > 0.
         response: inverse response ``(B, C, L)`` (already expanded to ``B``, ``C``).
         targets: frame indices ``k``.
@@ -258,8 +259,8 @@ def sen2012_translation(images: torch.Tensor, exposure: torch.Tensor, response: 
     shake). Removing the global translation first leaves PatchMatch only the scene motion.
 
     Args:
-        images: ``(B, N, C, H, W)`` in [0, 1]; exposure ``(B, N)`` seconds; response: inverse response
-            ``(B, C, L)`` (or broadcastable, as :func:`deghost_sen2012`).
+        images: ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``); exposure ``(B, N)`` seconds;
+            response: inverse response ``(B, C, L)`` (or broadcastable, as :func:`deghost_sen2012`).
         reference: reference frame index (negative counts from the end); None = middle frame ``N // 2``.
         max_shift: largest ``|dx|``, ``|dy|`` searched, in pixels (>= 0).
         levels: pyramid levels (None: as many as keep the coarsest short side >= 16 px and its range >= 2 px).
@@ -278,7 +279,8 @@ def sen2012_translation(images: torch.Tensor, exposure: torch.Tensor, response: 
         >>> sen2012_translation(z, torch.ones(1, 2), g, reference=0)[0, 1].tolist()  # translate it back
         [3, -2]
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c, _, _ = images.shape
     ref = n // 2 if reference is None else check_int(reference, "reference", minimum=-n, maximum=n - 1) % n
     check_tensor(response, "response")
@@ -675,7 +677,8 @@ def deghost_sen2012(
     (coarsest start from the plain merge) measured better than starting from the reference.
 
     Args:
-        images: LDR stack ``(B, N, C, H, W)`` in [0, 1], frames as captured (any exposure order).
+        images: LDR stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``), frames as captured (any
+            exposure order).
         exposure: exposure times ``(B, N)`` > 0 (only ratios matter).
         response: inverse camera response LUT ``(B, C, L)`` or ``(C, L)`` (B and C may be 1), monotone.
         reference: reference frame index (negative counts from the end); None = the middle frame ``N // 2``.
@@ -740,7 +743,8 @@ def deghost_sen2012(
     _check_args(patch_size, scales, min_size, iterations_coarse, iterations_fine, schedule, search_iterations,
                 coherence, completeness, window, window_scales, alpha_low, alpha_high, projection, multi_source,
                 static_prior, init, upsample, prealign, channel_alpha, clip_bounds, vote, fine_window, seed)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c, h, w = images.shape
     if reference is None:
         ref = n // 2
@@ -921,6 +925,7 @@ def deghost_sen2012(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class DeghostSen2012(HDROp):
     """Patch-based HDR reconstruction of dynamic scenes (Sen et al. 2012), module form of :func:`deghost_sen2012`.

@@ -74,9 +74,10 @@ from ..core.checks import (
     check_int,
     check_positive,
     check_same_device,
-    check_stack,
+    check_frames,
     check_values,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 from ..imf.histogram import apply_imf, imf_histogram
@@ -671,7 +672,7 @@ def flow_to_reference(
     ``B (N - 1)`` pairs are solved in one batch.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``).
         reference: index of the reference frame (negative counts from the end); None = middle frame ``N // 2``.
         pyramid_factor, min_size, max_levels, warps, fixed_point_iterations, sor_iterations, alpha, gamma, epsilon,
             zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation, nl_sigma_space,
@@ -694,7 +695,8 @@ def flow_to_reference(
                       gamma, epsilon, zeta, omega, presmooth, clip, median, normalise, compile, nl_median, nl_dilation,
                       nl_sigma_space, nl_sigma_color, nl_occlusion, nl_last_warp,
                       select_iterations, select_levels, select_radii, select_refine, fill_threshold)
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
     out = torch.zeros(b, n, 2, h, w, dtype=images.dtype, device=images.device)
@@ -722,6 +724,7 @@ def _resolve_reference(reference: object, frames: int) -> int:
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class FlowGradientConstancy(HDROp):
     """Exposure-invariant optical flow of every frame to the reference (Zimmer et al. 2011).

@@ -25,10 +25,11 @@ from ..core.checks import (
     check_int,
     check_mask,
     check_same_device,
-    check_stack,
+    check_frames,
     check_tensor,
     check_values,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError
 from ..core.registry import HDROp, register_op
 
@@ -115,7 +116,7 @@ def level_histograms(images: torch.Tensor, mask: torch.Tensor | None = None, *, 
     stack-sized temporaries), elsewhere one ``bincount`` over the whole batch (``O(B N C H W)`` int32 indices).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``).
         mask: optional bool mask broadcastable to ``(B, N, C, H, W)`` (e.g. ``(B, N, 1, H, W)``), True = counted.
         levels: number of levels ``L`` (>= 2).
 
@@ -131,7 +132,8 @@ def level_histograms(images: torch.Tensor, mask: torch.Tensor | None = None, *, 
         >>> level_histograms(x, levels=3).tolist()
         [[[[1, 1, 2]]]]
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     levels = check_int(levels, "levels", minimum=2)
     b, n, c, h, w = images.shape
     valid = None
@@ -227,7 +229,7 @@ def imf_histogram(
     information: a saturated spike maps to the median reference value of the saturated pixels.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], frames in any order.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``), frames in any order.
         mask: optional bool ``(B, N, 1, H, W)`` (or broadcastable to ``(B, N, C, H, W)``), True = valid pixel.
         reference: index of the reference frame (negative counts from the end); ``None`` = middle frame ``N // 2``.
         levels: number of LUT levels ``L`` (>= 2): 256 for 8-bit data, 65536 for 16-bit.
@@ -253,7 +255,8 @@ def imf_histogram(
         >>> bool((tau.diff(dim=-1) >= 0).all())
         True
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     levels = check_int(levels, "levels", minimum=2)
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
@@ -282,7 +285,7 @@ def apply_imf(lut: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
 
     Args:
         lut: IMF LUTs ``(B, N, C, L)`` (``C`` may be 1: shared by the channels), levels ``z_i = i / (L - 1)``.
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``).
 
     Returns:
         mapped stack, shape and dtype of ``images``.
@@ -297,7 +300,8 @@ def apply_imf(lut: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
         >>> torch.allclose(apply_imf(ident, x), x, atol=1e-6)
         True
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     check_tensor(lut, "lut")
     b, n, c, h, w = images.shape
     if lut.dim() != 4 or lut.shape[0] != b or lut.shape[1] != n or lut.shape[2] not in (1, c) or lut.shape[3] < 2:
@@ -325,6 +329,7 @@ def _check_args(reference: object, levels: object) -> None:
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class IMFHistogram(HDROp):
     """Intensity mapping functions to the reference frame by histogram specification (Grossberg & Nayar 2003).

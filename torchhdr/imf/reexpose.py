@@ -21,10 +21,11 @@ from ..core.checks import (
     check_int,
     check_response,
     check_same_device,
-    check_stack,
+    check_frames,
     check_tensor,
     check_values,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, DTypeError, ShapeError
 from ..core.registry import HDROp, register_op
 from .histogram import apply_imf
@@ -88,7 +89,7 @@ def reexpose(
     the SOURCE frame cannot be recovered: use :func:`reexposure_valid` to mask those pixels.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``).
         exposure: exposure times ``(B, N)`` in seconds (only ratios matter); required with ``response``.
         response: inverse response LUT ``(B, C, L)`` or ``(C, L)`` (B and C may be 1), monotone increasing.
         imf: intensity mapping LUTs ``(B, N, C, L)`` (C may be 1) in [0, 1], frame n -> reference, non-decreasing.
@@ -122,7 +123,8 @@ def reexpose(
         >>> [round(v, 3) for v in out[0, :, 0, 0, 0].tolist()]
         [0.939, 0.5, 0.266]
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
     direction = check_choice(direction, "direction", DIRECTIONS)
@@ -178,7 +180,7 @@ def reexposure_valid(
     any other frame (its value is exact, but clipped there carries no radiance information either).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``).
         reference: reference frame index; ``None`` = ``N // 2``.
         direction: ``"to_reference"`` or ``"from_reference"`` (as in :func:`reexpose`).
         low, high: open interval of unclipped values, ``0 <= low < high <= 1`` (e.g. ``1/255``, ``254/255`` for a
@@ -198,7 +200,8 @@ def reexposure_valid(
         >>> reexposure_valid(z, direction="from_reference").flatten().tolist()
         [True, True, True]
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     n = images.shape[1]
     ref = _resolve_reference(reference, n)
     direction = check_choice(direction, "direction", DIRECTIONS)
@@ -221,6 +224,7 @@ def reexposure_valid(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class Reexpose(HDROp):
     """Re-expose every frame to the reference exposure (or the reference to each frame's) with a response or IMFs.

@@ -55,12 +55,13 @@ from ..core.checks import (
     check_mask,
     check_positive,
     check_same_device,
-    check_stack,
+    check_frames,
     check_tensor,
     check_values,
     value_checks,
     value_checks_enabled,
 )
+from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError, ValueRangeError
 from ..core.registry import HDROp, register_op
 from .histogram import level_histograms, match_histograms
@@ -251,7 +252,7 @@ def joint_histograms(
     memory. A pixel counts for the pair ``(n, reference)`` where ``mask`` is True in both frames.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] (already aligned).
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``) (already aligned).
         mask: optional bool ``(B, N, 1, H, W)`` (or broadcastable to ``(B, N, C, H, W)``), True = valid pixel.
         reference: reference frame index (negative counts from the end); ``None`` = middle frame ``N // 2``.
 
@@ -269,7 +270,8 @@ def joint_histograms(
         >>> j.shape, int(j[0, 0, 0, 0, 0]), int(j[0, 0, 0, 255, 255])
         (torch.Size([1, 2, 1, 256, 256]), 1, 1)
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
     valid = None
@@ -706,7 +708,7 @@ def imf_robust(
     ``imf_histogram``: they map to the ends of the inliers' reference range).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], frames in any order.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] or uint8 codes (as ``z / 255``), frames in any order.
         mask: optional bool ``(B, N, 1, H, W)`` (or broadcastable to ``(B, N, C, H, W)``), True = valid pixel, in
             each frame's own pixel grid; a pixel counts for the pair ``(n, reference)`` where it is valid in both.
         homography: optional ``(B, N, 3, 3)`` float, mapping reference pixel coordinates ``(x, y, 1)`` to frame
@@ -745,7 +747,8 @@ def imf_robust(
         >>> torch.equal(tau[0, 1], torch.linspace(0, 1, 256).expand(3, 256))
         True
     """
-    check_stack(images)
+    check_frames(images)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     _check_args(reference, levels, bins, bandwidth, kernel, threshold, ransac_iterations, generator)
     b, n, c, h, w = images.shape
     ref = _resolve_reference(reference, n)
@@ -834,6 +837,7 @@ def imf_robust(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class IMFRobust(HDROp):
     """Intensity mapping functions to the reference frame, robust to large motion (Badki et al. 2015).

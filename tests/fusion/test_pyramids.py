@@ -98,7 +98,7 @@ def test_small_level_matrices_are_the_stencils(device):
         for w in (1, 2, 3, 7, 16, 33, 64):
             x = torch.rand(2, 3, h, w, generator=g, dtype=torch.float64).to(device)
             y = torch.rand(2, 3, (h + 1) // 2, (w + 1) // 2, generator=g, dtype=torch.float64).to(device)
-            dy, dx, uy, ux = pyr._level_matrices(h, w, (h, w), torch.float64, x.device)
+            dy, dx, uy, ux = pyr._level_matrices(h, w, torch.float64, x.device)
             assert float((dy @ x @ dx - pyr_down(x)).abs().max()) < 1e-15
             assert float((uy @ y @ ux - pyr_up(y, (h, w))).abs().max()) < 1e-15
 

@@ -24,11 +24,11 @@ from ..core.checks import (
     check_exposure,
     check_finite,
     check_float,
+    check_frames,
     check_int,
     check_positive,
     check_range,
     check_same_device,
-    check_frames,
 )
 from ..core.numerics import codes_to_float
 from ..core.errors import ExposureError, ShapeError

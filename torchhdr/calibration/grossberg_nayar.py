@@ -43,13 +43,13 @@ import torch
 from ..core.checks import (
     check_exposure,
     check_float,
+    check_frames,
     check_int,
     check_mask,
     check_ndim,
     check_positive,
     check_probability,
     check_same_device,
-    check_frames,
     check_values,
 )
 from ..core.numerics import codes_to_float

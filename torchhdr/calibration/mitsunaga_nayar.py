@@ -31,11 +31,11 @@ from ..core.checks import (
     check_choice,
     check_exposure,
     check_float,
+    check_frames,
     check_int,
     check_ndim,
     check_positive,
     check_same_device,
-    check_frames,
     check_values,
 )
 from ..core.numerics import codes_to_float

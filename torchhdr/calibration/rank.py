@@ -33,10 +33,10 @@ import torch
 
 from ..core.checks import (
     check_exposure,
+    check_frames,
     check_int,
     check_positive,
     check_same_device,
-    check_frames,
 )
 from ..core.numerics import codes_to_float
 from ..core.errors import ConfigError, ShapeError, ValueRangeError

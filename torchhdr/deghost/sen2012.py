@@ -40,12 +40,12 @@ from ..calibration.response import apply_response, invert_response
 from ..core.checks import (
     check_choice,
     check_exposure,
+    check_frames,
     check_int,
     check_positive,
     check_probability,
     check_response,
     check_same_device,
-    check_frames,
     check_tensor,
 )
 from ..core.numerics import codes_to_float

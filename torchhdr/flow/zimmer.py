@@ -71,10 +71,10 @@ from kornia.filters import gaussian_blur2d
 from ..align.warp import warp_flow
 from ..core.checks import (
     check_float,
+    check_frames,
     check_int,
     check_positive,
     check_same_device,
-    check_frames,
     check_values,
 )
 from ..core.numerics import codes_to_float

@@ -635,11 +635,11 @@ def _sizes(h: int, w: int, nl: int) -> list[tuple[int, int]]:
 
 @functools.lru_cache(maxsize=128)
 def _level_matrices(
-    h: int, w: int, size: tuple[int, int], dtype: torch.dtype, device: torch.device
+    h: int, w: int, dtype: torch.dtype, device: torch.device
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """pyr_down and pyr_up of an ``h x w`` level as separable matrices ``(Dy, Dx, Uy, Ux)``:
     ``pyr_down(x) = Dy @ x @ Dx`` (``Dy`` ``(h_1, h)``, ``Dx`` ``(w, w_1)``) and
-    ``pyr_up(y, size) = Uy @ y @ Ux`` (back to ``size = (h, w)``), reflect-101 borders and all. Built by applying
+    ``pyr_up(y, (h, w)) = Uy @ y @ Ux`` (back to this level), reflect-101 borders and all. Built by applying
     the stencils (:func:`_down`, :func:`_up`) to unit impulses, so the two forms are the same operator (the 5-tap
     binomial is separable, and so is its border handling); their entries are multiples of 1/16 and 1/8, exact in
     any float dtype. Cached per size (small levels only: a matrix costs ``h h_1 + w w_1`` entries)."""
@@ -649,8 +649,8 @@ def _level_matrices(
     h1, w1 = (h + 1) // 2, (w + 1) // 2
     dy = _down(impulses(h).view(h, h, 1))[..., 0].t()  # column i: the response to row impulse i
     dx = _down(impulses(w).view(w, 1, w))[:, 0, :]
-    uy = _up(impulses(h1).view(h1, h1, 1), (size[0], 1))[..., 0].t() / 64.0
-    ux = _up(impulses(w1).view(w1, 1, w1), (1, size[1]))[:, 0, :] / 64.0
+    uy = _up(impulses(h1).view(h1, h1, 1), (h, 1))[..., 0].t() / 64.0
+    ux = _up(impulses(w1).view(w1, 1, w1), (1, w))[:, 0, :] / 64.0
     return tuple(m.to(dtype=dtype, device=device).contiguous() for m in (dy, dx, uy, ux))
 
 
@@ -666,7 +666,7 @@ def _blend_small(g: torch.Tensor, p: torch.Tensor, sizes: Sequence[tuple[int, in
     for lvl in range(len(sizes)):
         cur_g, cur_p = gp[:, :c], gp[:, c:]
         if lvl < len(sizes) - 1:
-            dy, dx, uy, ux = _level_matrices(*sizes[lvl], tuple(sizes[lvl]), gp.dtype, gp.device)
+            dy, dx, uy, ux = _level_matrices(*sizes[lvl], gp.dtype, gp.device)
             gp_next = dy @ gp @ dx
             lap = cur_g - uy @ gp_next[:, :c] @ ux
         else:
@@ -676,7 +676,7 @@ def _blend_small(g: torch.Tensor, p: torch.Tensor, sizes: Sequence[tuple[int, in
         gp = gp_next
     out = acc[-1]
     for lvl in range(len(sizes) - 2, -1, -1):
-        _, _, uy, ux = _level_matrices(*sizes[lvl], tuple(sizes[lvl]), out.dtype, out.device)
+        _, _, uy, ux = _level_matrices(*sizes[lvl], out.dtype, out.device)
         out = acc[lvl].add_(uy @ out @ ux)
     return out
 

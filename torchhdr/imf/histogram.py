@@ -22,10 +22,10 @@ import torch
 
 from ..calibration.response import apply_response
 from ..core.checks import (
+    check_frames,
     check_int,
     check_mask,
     check_same_device,
-    check_frames,
     check_tensor,
     check_values,
 )

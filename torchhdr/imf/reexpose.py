@@ -18,10 +18,10 @@ from ..calibration.response import apply_response, invert_response
 from ..core.checks import (
     check_choice,
     check_exposure,
+    check_frames,
     check_int,
     check_response,
     check_same_device,
-    check_frames,
     check_tensor,
     check_values,
 )

@@ -51,11 +51,11 @@ import torch.nn.functional as F
 from ..core.checks import (
     check_choice,
     check_float,
+    check_frames,
     check_int,
     check_mask,
     check_positive,
     check_same_device,
-    check_frames,
     check_tensor,
     check_values,
     value_checks,

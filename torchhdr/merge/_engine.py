@@ -44,10 +44,10 @@ import torch
 from ..core.checks import (
     check_choice,
     check_exposure,
+    check_frames,
     check_mask,
     check_range,
     check_response,
-    check_frames,
     check_same_device,
     value_checks_enabled,
 )

@@ -54,6 +54,12 @@ A "parallel probe" times a tiny torch op with 1 and ``--threads`` threads at the
 shared with other busy processes a multi-threaded op can wait a whole scheduler slice for its second thread, and a
 large gap there means the table measures contention rather than code.
 
+``--competing-load DUTY`` (0 < DUTY <= 1) measures how each library copes with a machine that other work keeps
+busy: a separate process spins on the CPU for DUTY of every 4 ms (sleeping the rest) from before the first row to
+after the last, scheduled wherever the OS puts it (one core's worth at DUTY 1), so with ``--threads`` equal to the
+core count one thread of every library competes with it. Targets are still evaluated, and the table says the load
+was on; the default (no load) is what the targets are about.
+
 ``--quick`` (a smoke test, seconds): 256x192, one repeat, B=4 at 256x192, one BLAS thread and 100 colour-hdri
 calibration samples; its numbers mean nothing.
 
@@ -1072,6 +1078,70 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         print(f"  ERROR {op} {size} {lib}: {err}")
 
 
+#: period of the --competing-load process's spin / sleep cycle
+LOAD_PERIOD_S = 0.004
+
+
+#: the --competing-load process: spin for argv[1] of every argv[2] seconds, sleep the rest
+_SPIN = """
+import sys, time
+duty, period = float(sys.argv[1]), float(sys.argv[2])
+busy = duty * period
+while True:
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < busy:
+        pass
+    if period > busy:
+        time.sleep(period - busy)
+"""
+
+
+def start_competing_load(duty: float):
+    """Start the ``--competing-load`` process (None for ``duty`` 0): a plain Python child spinning ``duty`` of
+    every ``LOAD_PERIOD_S``, stopped by :func:`stop_competing_load`."""
+    if duty <= 0.0:
+        return None
+    import subprocess
+
+    proc = subprocess.Popen([sys.executable, "-c", _SPIN, repr(duty), repr(LOAD_PERIOD_S)])
+    time.sleep(0.2)  # let it start spinning before the first row
+    return proc
+
+
+def stop_competing_load(proc) -> None:
+    if proc is not None:
+        proc.terminate()
+        proc.wait(5.0)
+
+
+def _run_rows(rows: list[dict[str, Any]], ops: list[str], sizes, batch_size, args) -> None:
+    """Every requested row, appended to ``rows`` in order."""
+    per_size = [o for o in ops if o != "batch"]
+    for w, h in sizes if per_size else []:
+        size = f"{w}x{h}"
+        scene = build_scene(w, h, batch=1, frames=args.frames, seed=args.seed)
+        for op in per_size:
+            print(f"  {op} {size} ...", flush=True)
+            rows.append(run_row(op, op, size, scene, args))
+        del scene
+        gc.collect()
+    if "batch" in ops:
+        w, h = batch_size
+        size = f"{w}x{h}"
+        scene = build_scene(w, h, batch=args.batch, frames=args.frames, seed=args.seed)
+        one = Scene(**{**scene.__dict__,
+                       "batch": 1, "radiance": scene.radiance[:1],
+                       "t_images": scene.t_images[:1].contiguous(), "t_exposure": scene.t_exposure[:1].contiguous(),
+                       "t_radiance": scene.t_radiance[:1].contiguous(), "cv_stacks": scene.cv_stacks[:1],
+                       "cv_radiance": scene.cv_radiance[:1], "co_stacks": scene.co_stacks[:1],
+                       "co_radiance": scene.co_radiance[:1]})
+        print(f"  batch B=1 {size} ...", flush=True)
+        rows.append(run_row("batch B=1", "pipeline", size, one, args))
+        print(f"  batch B={args.batch} {size} ...", flush=True)
+        rows.append(run_row(f"batch B={args.batch}", "pipeline", size, scene, args))
+        del scene, one
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -1097,6 +1167,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--single-run-above", type=float, default=60.0,
                    help="seconds: a warm-up call slower than this is timed once (default 60)")
     p.add_argument("--verbose", action="store_true", help="print tracebacks of failing calls")
+    p.add_argument("--competing-load", type=float, default=0.0, metavar="DUTY",
+                   help="run a CPU-spinning process for DUTY (0-1] of every 4 ms during the rows (default 0: none)")
     args = p.parse_args(argv)
 
     ops = [o.strip() for o in args.ops.split(",") if o.strip()]
@@ -1109,6 +1181,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--batch: expected >= 2, got {args.batch}")
     if args.threads < 1:
         p.error(f"--threads: expected >= 1, got {args.threads}")
+    if not 0.0 <= args.competing_load <= 1.0:
+        p.error(f"--competing-load: expected a duty cycle in [0, 1], got {args.competing_load}")
     sizes = parse_sizes(args.sizes or (QUICK_SIZES if args.quick else DEFAULT_SIZES))
     if args.repeats is None:
         args.repeats = 1 if args.quick else 5
@@ -1137,30 +1211,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
-    per_size = [o for o in ops if o != "batch"]
-    for w, h in sizes if per_size else []:
-        size = f"{w}x{h}"
-        scene = build_scene(w, h, batch=1, frames=args.frames, seed=args.seed)
-        for op in per_size:
-            print(f"  {op} {size} ...", flush=True)
-            rows.append(run_row(op, op, size, scene, args))
-        del scene
-        gc.collect()
-    if "batch" in ops:
-        w, h = batch_size
-        size = f"{w}x{h}"
-        scene = build_scene(w, h, batch=args.batch, frames=args.frames, seed=args.seed)
-        one = Scene(**{**scene.__dict__,
-                       "batch": 1, "radiance": scene.radiance[:1],
-                       "t_images": scene.t_images[:1].contiguous(), "t_exposure": scene.t_exposure[:1].contiguous(),
-                       "t_radiance": scene.t_radiance[:1].contiguous(), "cv_stacks": scene.cv_stacks[:1],
-                       "cv_radiance": scene.cv_radiance[:1], "co_stacks": scene.co_stacks[:1],
-                       "co_radiance": scene.co_radiance[:1]})
-        print(f"  batch B=1 {size} ...", flush=True)
-        rows.append(run_row("batch B=1", "pipeline", size, one, args))
-        print(f"  batch B={args.batch} {size} ...", flush=True)
-        rows.append(run_row(f"batch B={args.batch}", "pipeline", size, scene, args))
-        del scene, one
+    load = start_competing_load(args.competing_load)
+    info["competing_load"] = args.competing_load
+    if load is not None:
+        print(f"competing load: a process spinning {args.competing_load:.0%} of every {LOAD_PERIOD_S * 1e3:.0f} ms "
+              f"(pid {load.pid})", flush=True)
+    try:
+        _run_rows(rows, ops, sizes, batch_size, args)
+    finally:
+        stop_competing_load(load)
     evaluate_targets(rows)
     info["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     info["peak_rss_mb"] = peak_rss_mb()
@@ -1171,6 +1230,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine load {info['loadavg_start']} -> {info['loadavg_end']}; parallel probe at the end: "
           f"{_fmt_probe(info['parallel_probe_end'])}; peak RSS {info['peak_rss_mb']:.0f} MB; "
           f"wall {info['wall_s']:.0f} s")
+    if args.competing_load > 0:
+        print(f"measured under a competing load (--competing-load {args.competing_load}): not the targets' "
+              f"conditions")
 
     if args.json:
         result = {

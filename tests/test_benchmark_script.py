@@ -9,9 +9,11 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
 import pathlib
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -74,11 +76,31 @@ def test_parse_sizes_rejects_bad_text(bench):
 
 def test_bad_arguments_exit_with_a_message(bench, capsys):
     for argv, needle in ((["--ops", "merge,bogus"], "bogus"), (["--frames", "1"], "--frames"),
-                         (["--repeats", "0"], "--repeats")):
+                         (["--repeats", "0"], "--repeats"), (["--competing-load", "1.5"], "--competing-load"),
+                         (["--competing-load", "-0.1"], "--competing-load")):
         with pytest.raises(SystemExit) as info:
             bench.main(argv)
         assert info.value.code == 2
         assert needle in capsys.readouterr().err
+
+
+def test_competing_load_spins_while_it_runs_and_is_stopped(bench):
+    """--competing-load's child really burns CPU (its CPU time grows with wall time) and is gone after stop."""
+    assert bench.start_competing_load(0.0) is None
+    proc = bench.start_competing_load(1.0)
+    try:
+        def cpu_s() -> float:  # utime + stime of the child, from /proc (Linux)
+            fields = pathlib.Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+        if not pathlib.Path(f"/proc/{proc.pid}/stat").exists():
+            pytest.skip("no /proc to read the child's CPU time from")
+        c0, t0 = cpu_s(), time.perf_counter()
+        time.sleep(0.5)
+        assert cpu_s() - c0 >= 0.25 * (time.perf_counter() - t0)  # spinning (not asleep), even on a busy machine
+    finally:
+        bench.stop_competing_load(proc)
+    assert proc.poll() is not None
 
 
 def test_quick_run_writes_every_row_with_positive_times(tmp_path):

@@ -371,3 +371,35 @@ def test_run_save_flow_without_a_flow_step_is_a_config_error(tmp_path):
                  "--save", "flow"]) == 2
     assert main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--quiet",
                  "--save", "aligned"]) == 2
+
+
+def test_run_threads_sets_torch_threads_for_the_run_and_restores_them(tmp_path, monkeypatch, capsys):
+    """``--threads N`` runs the pipeline with N intra-op threads (recorded in run.json) and gives the caller's
+    setting back afterwards (main() also runs in-process); the output does not depend on it."""
+    _small_stack(tmp_path / "s")
+    before = torch.get_num_threads()
+    seen = []
+    cli = sys.modules[main.__module__]  # the module (torchhdr.cli re-exports the function under its name)
+    real = cli.run_stacks
+
+    def spy(*a, **k):
+        seen.append(torch.get_num_threads())
+        return real(*a, **k)
+
+    monkeypatch.setattr(cli, "run_stacks", spy)
+    assert main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(tmp_path / "o1"), "--quiet",
+                 "--threads", "1"]) == 0
+    assert seen == [1] and torch.get_num_threads() == before
+    assert json.loads((tmp_path / "o1" / "run.json").read_text())["threads"] == 1
+    assert main(["run", "merge_debevec", str(tmp_path / "s"), "--out", str(tmp_path / "o2"), "--quiet"]) == 0
+    assert seen == [1, before]
+    a, b = read_exr(tmp_path / "o1" / "s.exr"), read_exr(tmp_path / "o2" / "s.exr")
+    assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "two", "1.5"])
+def test_threads_must_be_a_positive_integer(tmp_path, value, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "merge_debevec", str(tmp_path), "--out", str(tmp_path / "o"), "--threads", value])
+    assert exc.value.code == 2
+    assert "expected a positive integer number of CPU threads" in capsys.readouterr().err

@@ -69,6 +69,25 @@ def _parse_exposures(text: str | None) -> list[float] | None:
     return vals
 
 
+def _threads(text: str) -> int:
+    """``--threads`` value: a positive integer (argparse reports anything else as a usage error)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer number of CPU threads, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer number of CPU threads, got {n}")
+    return n
+
+
+def _add_threads(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads", type=_threads, metavar="N",
+        help="CPU threads for torch's operators (default: torch's, one per core). On a machine that other work "
+             "keeps busy, or with several torchhdr processes at once, fewer threads than cores run faster: every "
+             "multi-threaded operator waits for its slowest thread (see README, Benchmarks)")
+
+
 def eval_fraction(text: str) -> float:
     """``"1/30"`` -> 0.0333..., ``"0.5"`` -> 0.5."""
     text = text.strip()
@@ -544,6 +563,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "<stack>_flow_<n>.png, the flow of frame n to the reference in the Middlebury colour "
                         "coding; 'aligned': "
                         "<stack>_aligned_<n>.png, frame n after alignment (align.warp / deghost.sen2012). Repeatable")
+    _add_threads(r)
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("calibrate", help="recover the camera response of a stack")
@@ -561,6 +581,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--delimiter", default=",", help="CSV delimiter (default ',')")
     c.add_argument("--device", default="cpu")
+    _add_threads(c)
     c.set_defaults(func=cmd_calibrate)
 
     lo = sub.add_parser("list-ops", help="list registered ops")
@@ -584,6 +605,7 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--height", type=int, default=256)
     dm.add_argument("--seed", type=int, default=0)
     dm.add_argument("--device", default="cpu")
+    _add_threads(dm)
     dm.set_defaults(func=cmd_demo)
     return p
 
@@ -591,6 +613,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    threads = getattr(args, "threads", None)
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
     try:
         return int(args.func(args))
     except TorchHDRError as exc:
@@ -599,6 +625,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # pragma: no cover
         print("torchhdr: interrupted", file=sys.stderr)
         return 130
+    finally:  # main() is also called in-process (tests, scripts): leave the caller's setting as it was
+        if threads is not None:
+            torch.set_num_threads(previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -61,7 +61,8 @@ CODES_OPS = [n for n in OPS if get_op(n).codes]
 
 
 def test_codes_ops_are_the_ones_that_take_8_bit_stacks():
-    assert set(CODES_OPS) == {"align.mtb", "align.row_column", "fusion.mertens", "fusion.mertens_weights",
+    assert set(CODES_OPS) == {"align.mtb", "align.row_column", "align.mtb_rotation", "align.homography",
+                              "align.warp", "fusion.mertens", "fusion.mertens_weights",
                               "merge.debevec", "merge.linear", "merge.robertson", "merge.weights", "merge.flow",
                               "calibration.debevec", "calibration.robertson", "calibration.mitsunaga_nayar",
                               "calibration.grossberg_nayar", "calibration.lee", "calibration.badki", "imf.histogram",
@@ -73,7 +74,8 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     """An op registered with codes=True takes uint8 codes z for ``images`` with the result of the float frames
     z / 255 (what ``torchhdr run`` relies on when it keeps 8-bit stacks as codes): bit for bit, except the merges'
     values, to float32 rounding (their fast path reads per-code tables made by the float path's own operations;
-    ATen's vector and scalar loops may round ``log`` an ulp apart: a few ulp of the estimate)."""
+    ATen's vector and scalar loops may round ``log`` an ulp apart: a few ulp of the estimate). An ``images``
+    output that stays codes (align.warp by integer shifts only moves pixels) holds the codes of that result."""
     import torch
 
     from torchhdr.testing import synthetic_stack
@@ -83,7 +85,7 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     stack = synthetic_stack(height=40, width=57, shifts=shifts, generator=torch.Generator().manual_seed(5))
     x = stack.images
     z = x.mul(255.0).round_().to(torch.uint8)
-    extra = {"exposure": stack.exposure, "response": stack.inverse_response}
+    extra = {"exposure": stack.exposure, "response": stack.inverse_response, "shifts": stack.shifts}
     assert spec.inputs[0] == "images" and set(spec.inputs[1:]) <= set(extra)
     args = [extra[k] for k in spec.inputs[1:]]
     kwargs = {k: extra[k] for k in spec.optional_inputs if k in extra}  # e.g. imf.reexpose's response
@@ -99,7 +101,10 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     with torch.inference_mode():
         got, want = op(z, *args, **kwargs), op(z.to(torch.float32) / 255.0, *args, **kwargs)
     got, want = (got, want) if isinstance(got, tuple) else ((got,), (want,))
-    for g, w in zip(got, want):
+    for key, g, w in zip(spec.outputs, got, want):
+        if key == "images" and g.dtype == torch.uint8:  # codes kept as codes: those of the float frames' result
+            assert w.dtype == torch.float32 and torch.equal(g.to(torch.float32) / 255.0, w)
+            continue
         assert g.dtype == w.dtype and g.shape == w.shape
         if name.startswith("merge.") and g.is_floating_point() and name != "merge.weights":
             torch.testing.assert_close(g, w, rtol=2e-6, atol=0.0)

@@ -243,7 +243,7 @@ def test_bad_input_raises_typed_errors():
     with pytest.raises(ShapeError, match=r"\(B, N, C, H, W\)"):
         estimate_homography(im[0])
     with pytest.raises(DTypeError, match="floating"):
-        estimate_homography((im * 255).to(torch.uint8))
+        estimate_homography((im * 255).to(torch.int16))  # uint8 codes are taken; other integer stacks are not
     with pytest.raises(DTypeError, match="bool"):
         estimate_homography(im, torch.ones(1, 3, 1, 64, 64))
     with pytest.raises(ShapeError, match=r"\(B, N, 1, H, W\)"):

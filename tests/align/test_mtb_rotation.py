@@ -200,7 +200,7 @@ def test_bad_input_raises_typed_errors():
     with pytest.raises(ShapeError, match="B, N, C, H, W"):
         mtb_rotation(x[0])
     with pytest.raises(DTypeError):
-        mtb_rotation((x * 255).to(torch.uint8))
+        mtb_rotation((x * 255).to(torch.int16))  # uint8 codes are taken; other integer stacks are not
     with pytest.raises(ValueRangeError):
         mtb_rotation(x + 1.0)
     with pytest.raises(ConfigError, match="max_angle"):

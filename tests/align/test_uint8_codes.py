@@ -1,5 +1,6 @@
 """align.mtb / align.row_column on uint8 codes: the grey levels are exact, and the shifts equal those of the float
-frames ``z / 255`` (and the ground truth)."""
+frames ``z / 255`` (and the ground truth); align.mtb_rotation / align.homography / align.warp on codes give the
+float frames' result (warped by shifts, codes stay codes)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import torch
 
 import torchhdr.align.mtb as mtb
 import torchhdr.align.row_column as rc
-from torchhdr.align import align_mtb, align_row_column, mtb_bitmaps, mtb_grey, mtb_shift, row_column_histograms
-from torchhdr.core.errors import DTypeError, ShapeError
+from torchhdr.align import align_homography, align_mtb, align_mtb_rotation, align_row_column, warp, mtb_bitmaps, mtb_grey, mtb_shift, row_column_histograms
+from torchhdr.core.errors import ConfigError, DTypeError, ShapeError
 from torchhdr.testing import synthetic_stack
 
 
@@ -115,3 +116,41 @@ def test_bad_code_stacks_raise():
         align_row_column(torch.zeros(1, 0, 3, 16, 16, dtype=torch.uint8))
     one = torch.zeros(1, 1, 3, 16, 16, dtype=torch.uint8)
     assert torch.equal(align_mtb(one), torch.zeros(1, 1, 2, dtype=torch.long))
+
+
+def test_warp_by_shifts_keeps_codes_and_fills_with_the_code_of_fill():
+    s = synthetic_stack(height=30, width=41, shifts=[[3, -2], [0, 0], [-1, 4]],
+                        generator=torch.Generator().manual_seed(2))
+    z = _codes(s.images)
+    x = z.to(torch.float32) / 255.0
+    for fill in (0.0, 0.5, 1.0):
+        got, mask = warp(z, s.shifts, fill=fill)
+        want, want_mask = warp(x, s.shifts, fill=fill)
+        assert got.dtype == torch.uint8 and torch.equal(mask, want_mask) and not mask.all()
+        inside = mask.expand_as(got)
+        assert torch.equal(got[inside].to(torch.float32) / 255.0, want[inside])
+        assert (got[~inside] == round(255 * fill)).all()
+    cropped, cmask = warp(z, s.shifts, crop=True)
+    assert cropped.dtype == torch.uint8 and cmask.all()
+    assert torch.equal(cropped.to(torch.float32) / 255.0, warp(x, s.shifts, crop=True)[0])
+    for fill in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match=r"fill must lie in \[0, 1\]"):
+            warp(z, s.shifts, fill=fill)
+    assert z.equal(_codes(s.images))  # input not modified
+
+
+@pytest.mark.parametrize("estimate", [align_mtb_rotation, align_homography])
+def test_homography_estimates_and_warps_of_codes_equal_the_float_frames(estimate):
+    s = synthetic_stack(height=96, width=128, shifts=[[2, -1], [0, 0], [-3, 1]],
+                        generator=torch.Generator().manual_seed(5))
+    z = _codes(s.images)
+    x = z.to(torch.float32) / 255.0
+    hz, hx = estimate(z), estimate(x)
+    assert hz.dtype == torch.float32 and torch.equal(hz, hx)
+    wz, mz = warp(z, homography=hz, transform="homography")
+    wx, mx = warp(x, homography=hx, transform="homography")
+    assert wz.dtype == torch.float32 and torch.equal(wz, wx) and torch.equal(mz, mx)
+    flow = torch.zeros(1, 3, 2, 96, 128)
+    flow[:, :, 0] = 0.5
+    fz, _ = warp(z, flow=flow, transform="flow")
+    assert fz.dtype == torch.float32 and torch.equal(fz, warp(x, flow=flow, transform="flow")[0])

@@ -282,9 +282,10 @@ def test_run_fuse_mertens_needs_no_exposure_times_and_saves_its_weights(tmp_path
 
 
 def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_them(tmp_path):
-    """takes_codes: fusion (and MTB + fusion) and calibrate + merge pipelines get 8-bit stacks as uint8 codes,
-    anything with a step that reads ``images`` as floats (warps, flow, renamed inputs) gets float32; the fused
-    result is the same, the merged one the same to float32 rounding."""
+    """takes_codes: every shipped pipeline (fusion, calibrate + merge, aligned and deghosting ones) gets 8-bit
+    stacks as uint8 codes, anything with a step that reads ``images`` as floats (flow.consistency, renamed inputs)
+    gets float32; the fused result is the same, the merged one the same to float32 rounding, with or without
+    alignment."""
     from torchhdr.cli.main import run_stacks, takes_codes
     from torchhdr.fusion import fuse_mertens
 
@@ -294,8 +295,13 @@ def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_the
     assert takes_codes(Pipeline.from_config(mtb_fuse))
     for name in ("merge_debevec", "merge_robertson", "merge_granados"):
         assert takes_codes(Pipeline.from_config(name)), name
-    for name in ("merge_debevec_aligned", "deghost_flow"):
-        assert not takes_codes(Pipeline.from_config(name)), name
+    from torchhdr.pipeline.config import shipped_configs
+
+    for name in shipped_configs():
+        assert takes_codes(Pipeline.from_config(name)), name
+    consistency = {"version": 1, "inputs": ["images"], "outputs": ["mask"],
+                   "steps": [{"op": "flow.gradient_constancy"}, {"op": "flow.consistency"}]}
+    assert not takes_codes(Pipeline.from_config(consistency))  # flow.consistency reads float frames
     renamed = {"version": 1, "inputs": ["images", "ldr"], "outputs": ["weights"],
                "steps": [{"op": "fusion.mertens_weights", "in": {"images": "ldr"}}, {"op": "fusion.mertens_weights",
                                                                                     "in": {"mask": "images"}}]}
@@ -315,10 +321,15 @@ def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_the
     assert merged["s"]["images"].dtype == torch.uint8
     floats = Pipeline.from_config("merge_debevec")({"images": frames, "exposure": merged["s"]["exposure"][None]})
     torch.testing.assert_close(merged["s"]["radiance"], floats["radiance"][0], rtol=2e-6, atol=0.0)
-    aligned: dict = {}
-    run_stacks(Pipeline.from_config("merge_debevec_aligned"), [folder], tmp_path / "o3", device=torch.device("cpu"),
-               progress=False, collect=aligned)
-    assert aligned["s"]["images"].dtype == torch.float32
+    for name in ("merge_debevec_aligned", "merge_debevec_rotation", "fuse_mertens_aligned"):
+        aligned: dict = {}
+        run_stacks(Pipeline.from_config(name), [folder], tmp_path / name, device=torch.device("cpu"),
+                   progress=False, collect=aligned)
+        assert aligned["s"]["images"].dtype == (torch.float32 if name.endswith("rotation") else torch.uint8), name
+        sample = {"images": frames, "exposure": aligned["s"]["exposure"][None]}
+        floats = Pipeline.from_config(name)(sample)
+        key = "ldr" if name.startswith("fuse") else "radiance"
+        torch.testing.assert_close(aligned["s"][key], floats[key][0], rtol=2e-6, atol=0.0, msg=name)
 
 
 def test_run_fuse_mertens_opencv_preset_on_real_frames_matches_cv2(data_dir, tmp_path):

@@ -48,6 +48,7 @@ from ..core.checks import (
     check_tensor,
 )
 from ..core.errors import ConfigError, ShapeError
+from ..core.numerics import codes_to_float
 from ..core.registry import HDROp, register_op
 from ..imf.histogram import apply_imf, imf_histogram
 from ..imf.robust import imf_robust
@@ -735,7 +736,8 @@ def estimate_homography(
     check this frame". The reference frame gets the identity and quality 1.
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], frames in any exposure order.
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], frames in any exposure order; or uint8 codes
+            ``z = 255 x`` (8-bit frames as read: taken as the float32 frames ``z / 255``, the same result).
         mask: optional bool ``(B, N, 1, H, W)``, True = valid pixel of each frame (e.g. static): corners only where
             valid; also passed to the IMF estimate.
         reference: reference frame (negative counts from the end); ``None`` = middle frame ``N // 2``.
@@ -777,6 +779,7 @@ def estimate_homography(
         >>> bool((quality > 0.5).all())
         True
     """
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     _check_stack_mask(images, mask)
     _check_args(reference, normalise, detector, max_features, patch_size, ratio, ransac_threshold,
                 ransac_iterations, min_inliers, max_corner_error, pairs, fallback, generator)
@@ -860,13 +863,14 @@ def align_homography(
     ``transform: homography``).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], or uint8 codes (see :func:`estimate_homography`).
         mask: optional bool ``(B, N, 1, H, W)``, True = valid.
         reference, normalise, detector, max_features, patch_size, ratio, ransac_threshold, ransac_iterations,
             min_inliers, max_corner_error, pairs, fallback, generator: see :func:`estimate_homography`.
 
     Returns:
-        homography ``(B, N, 3, 3)``, dtype and device of ``images`` (reference: identity).
+        homography ``(B, N, 3, 3)``, dtype (float32 for uint8 codes) and device of ``images`` (reference:
+        identity).
 
     Raises:
         See :func:`estimate_homography`.
@@ -896,6 +900,7 @@ def align_homography(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class AlignHomography(HDROp):
     """Feature-based homography alignment on exposure-normalised frames (Tomaszewska & Mantiuk 2007).

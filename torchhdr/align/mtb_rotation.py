@@ -67,6 +67,7 @@ from ..core.checks import (
     check_stack,
 )
 from ..core.errors import ConfigError, ShapeError
+from ..core.numerics import codes_to_float
 from ..core.registry import HDROp, register_op
 from .mtb import (
     _LOCAL_TOP,
@@ -438,7 +439,8 @@ def mtb_rotation(
     reference is searched, also along a neighbour chain).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] (RGB, grey, or any channel count).
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1] (RGB, grey, or any channel count); or uint8 codes
+            ``z = 255 x`` (8-bit frames as read: taken as the float32 frames ``z / 255``, the same result).
         max_angle: largest rotation of a frame to the reference, degrees (in [0, 45]; the whole search stays
             within it, so 0 gives a pure translation).
         angle_step: step of the exhaustive angle grid of the coarsest level, degrees (the refinement steps
@@ -472,6 +474,7 @@ def mtb_rotation(
         >>> params[0, :, :2].round().tolist(), bool(params[0, :, 2].abs().max() < 0.3)
         ([[3.0, -2.0], [0.0, 0.0], [-5.0, 4.0]], True)
     """
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     check_float(images, "images")
     check_ndim(images, 5, "images", "(B, N, C, H, W)")
     b, n, _, h, w = images.shape
@@ -550,6 +553,7 @@ def align_mtb_rotation(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class AlignMTBRotation(HDROp):
     """MTB alignment with a small rotation (Ward 2003; Grosch 2006 / Jacobs et al. 2008): homographies to the reference.

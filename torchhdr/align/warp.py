@@ -25,6 +25,7 @@ from ..core.checks import (
     check_tensor,
 )
 from ..core.errors import ConfigError, DTypeError, ShapeError
+from ..core.numerics import codes_to_float
 from ..core.registry import HDROp, register_op
 
 __all__ = [
@@ -341,8 +342,13 @@ def warp(
     bilinear warp keeps a pixel only where all its sources are valid). Feed it to ``merge.debevec`` so that the
     filled borders never enter the merge.
 
+    uint8 codes ``z = 255 x`` (8-bit frames as read) stay codes under ``shifts``, which only move pixels (the
+    frames that ``z / 255`` would give, as codes; invalid pixels get the code ``round(255 fill)``, so ``fill``
+    must lie in [0, 1]); ``homography`` and ``flow`` resample, so there they become the float32 frames
+    ``z / 255`` first (the float frames' result exactly).
+
     Args:
-        images: stack ``(B, N, C, H, W)``.
+        images: stack ``(B, N, C, H, W)``, or uint8 codes.
         shifts / homography / flow: the transform named by ``transform`` (the others are ignored).
         mask: optional bool ``(B, N, 1, H, W)`` valid mask of the input frames.
         transform: ``"shifts"`` (:func:`apply_shifts`), ``"homography"`` (:func:`warp_homography`) or ``"flow"``
@@ -351,10 +357,12 @@ def warp(
         fill: value of invalid pixels.
 
     Returns:
-        ``(warped, mask)``.
+        ``(warped, mask)``: ``warped`` in the dtype of ``images`` (for uint8 codes: uint8 under ``shifts``,
+        float32 otherwise).
 
     Raises:
-        ConfigError: the chosen transform is missing, or a bad ``transform``. Others as the warps.
+        ConfigError: the chosen transform is missing, a bad ``transform``, or for uint8 codes a ``fill`` outside
+            [0, 1]. Others as the warps.
 
     Example:
         >>> out, mask = warp(torch.rand(1, 3, 3, 8, 8), torch.tensor([[[1, 0], [0, 0], [0, -2]]]))
@@ -371,6 +379,13 @@ def warp(
         if mask.shape[2] != 1:
             raise ShapeError(f"mask: expected (B, N, 1, H, W), got {tuple(mask.shape)}")
         check_same_device("images", images, "mask", mask)
+    if images.dtype == torch.uint8 and transform == "shifts":  # codes stay codes: the fill as a code
+        if not (isinstance(fill, (int, float)) and 0.0 <= fill <= 1.0):
+            raise ConfigError(f"fill: uint8 codes are filled with the code round(255 fill), so fill must lie in "
+                              f"[0, 1], got {fill!r}")
+        fill = float(round(255.0 * fill))
+    elif images.dtype == torch.uint8:  # resampling: the float32 frames z / 255
+        images = codes_to_float(images)
     if transform == "shifts":
         out, valid = apply_shifts(images, given, fill=fill)
         if mask is not None:
@@ -395,6 +410,7 @@ def warp(
     differentiable=True,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class Warp(HDROp):
     """Warp the stack by its alignment (shifts, homography or flow) and write the valid mask.

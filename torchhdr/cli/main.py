@@ -203,7 +203,10 @@ def run_stacks(
                     write_image(p, colour.clamp(0, 1), bits=8)
                     written.append(p.name)
             if "images" in pipeline.outputs:  # --save aligned: the aligned stack, one image per frame
-                for n, frame in enumerate(out["images"][b].float().cpu()):
+                from ..core.numerics import codes_to_float
+
+                frames = codes_to_float(out["images"][b]).float().cpu()  # aligned by shifts: still uint8 codes
+                for n, frame in enumerate(frames):
                     p = out_dir / f"{name}_aligned_{n}.png"
                     write_image(p, frame.clamp(0, 1), bits=bits)
                     written.append(p.name)

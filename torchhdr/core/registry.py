@@ -36,9 +36,10 @@ class OpSpec:
         codes: the ``images`` input may also be uint8 8-bit codes ``z = 255 x`` (as read from 8-bit files), with
             the result of the float frames ``z / 255`` (bit for bit; for the merges, whose fast path looks the
             codes up in tables computed by the float path's own operations, to float32 rounding: ATen's
-            vectorised and scalar loops can round ``log`` or a fused multiply-add an ulp apart); ``torchhdr run``
-            then reads 8-bit stacks as codes when every step that reads ``images`` says so (a quarter of the
-            memory, no float conversion pass).
+            vectorised and scalar loops can round ``log`` or a fused multiply-add an ulp apart; an ``images``
+            output that only moves pixels, as ``align.warp`` by shifts, stays codes: those of that result);
+            ``torchhdr run`` then reads 8-bit stacks as codes when every step that reads ``images`` says so (a
+            quarter of the memory, no float conversion pass).
         summary: first docstring line.
     """
 

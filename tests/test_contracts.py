@@ -66,7 +66,8 @@ def test_codes_ops_are_the_ones_that_take_8_bit_stacks():
                               "merge.debevec", "merge.linear", "merge.robertson", "merge.weights", "merge.flow",
                               "calibration.debevec", "calibration.robertson", "calibration.mitsunaga_nayar",
                               "calibration.grossberg_nayar", "calibration.lee", "calibration.badki", "imf.histogram",
-                              "imf.reexpose", "imf.robust", "flow.gradient_constancy", "deghost.sen2012"}
+                              "imf.reexpose", "imf.robust", "flow.gradient_constancy", "flow.consistency",
+                              "deghost.sen2012"}
 
 
 @pytest.mark.parametrize("name", CODES_OPS)
@@ -85,7 +86,8 @@ def test_codes_ops_give_the_float_result_for_uint8_codes(name):
     stack = synthetic_stack(height=40, width=57, shifts=shifts, generator=torch.Generator().manual_seed(5))
     x = stack.images
     z = x.mul(255.0).round_().to(torch.uint8)
-    extra = {"exposure": stack.exposure, "response": stack.inverse_response, "shifts": stack.shifts}
+    extra = {"exposure": stack.exposure, "response": stack.inverse_response, "shifts": stack.shifts,
+             "flow": torch.zeros(*x.shape[:2], 2, *x.shape[3:])}
     assert spec.inputs[0] == "images" and set(spec.inputs[1:]) <= set(extra)
     args = [extra[k] for k in spec.inputs[1:]]
     kwargs = {k: extra[k] for k in spec.optional_inputs if k in extra}  # e.g. imf.reexpose's response

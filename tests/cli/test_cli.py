@@ -283,7 +283,7 @@ def test_run_fuse_mertens_needs_no_exposure_times_and_saves_its_weights(tmp_path
 
 def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_them(tmp_path):
     """takes_codes: every shipped pipeline (fusion, calibrate + merge, aligned and deghosting ones) gets 8-bit
-    stacks as uint8 codes, anything with a step that reads ``images`` as floats (flow.consistency, renamed inputs)
+    stacks as uint8 codes, anything with a step that reads ``images`` as floats (patchmatch.search, renamed inputs)
     gets float32; the fused result is the same, the merged one the same to float32 rounding, with or without
     alignment."""
     from torchhdr.cli.main import run_stacks, takes_codes
@@ -301,7 +301,9 @@ def test_run_keeps_8_bit_stacks_as_codes_only_when_every_images_reader_takes_the
         assert takes_codes(Pipeline.from_config(name)), name
     consistency = {"version": 1, "inputs": ["images"], "outputs": ["mask"],
                    "steps": [{"op": "flow.gradient_constancy"}, {"op": "flow.consistency"}]}
-    assert not takes_codes(Pipeline.from_config(consistency))  # flow.consistency reads float frames
+    assert takes_codes(Pipeline.from_config(consistency))
+    search = {"version": 1, "inputs": ["ldr", "images"], "outputs": ["nnf"], "steps": [{"op": "patchmatch.search"}]}
+    assert not takes_codes(Pipeline.from_config(search))  # patchmatch.search reads float sources
     renamed = {"version": 1, "inputs": ["images", "ldr"], "outputs": ["weights"],
                "steps": [{"op": "fusion.mertens_weights", "in": {"images": "ldr"}}, {"op": "fusion.mertens_weights",
                                                                                     "in": {"mask": "images"}}]}

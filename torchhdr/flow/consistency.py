@@ -21,6 +21,7 @@ from ..core.checks import (
     check_tensor,
 )
 from ..core.errors import ShapeError
+from ..core.numerics import codes_to_float
 from ..core.registry import HDROp, register_op
 from .utils import forward_backward_consistency
 from .zimmer import _check_args, _flow_pairs, _resolve_reference
@@ -70,7 +71,8 @@ def flow_consistency(
     one batch).
 
     Args:
-        images: exposure stack ``(B, N, C, H, W)`` in [0, 1].
+        images: exposure stack ``(B, N, C, H, W)`` in [0, 1], or uint8 codes ``z = 255 x`` (8-bit frames as read:
+            taken as the float32 frames ``z / 255``, the same result).
         flow: backward flows to the reference ``(B, N, 2, H, W)`` (:func:`~torchhdr.flow.flow_to_reference`).
         reference: reference frame index; None = middle frame ``N // 2``.
         alpha1, alpha2: relative (>= 0) and absolute (>= 0, squared pixels) tolerances of the round trip.
@@ -105,6 +107,7 @@ def flow_consistency(
                       select_iterations, select_levels, select_radii, select_refine, fill_threshold)
     check_positive(alpha1, "alpha1", allow_zero=True)
     check_positive(alpha2, "alpha2", allow_zero=True)
+    images = codes_to_float(images)  # uint8 codes: the float32 frames z / 255
     check_stack(images)
     b, n, c, h, w = images.shape
     check_tensor(flow, "flow")
@@ -134,6 +137,7 @@ def flow_consistency(
     differentiable=False,
     compilable=False,
     deterministic=True,
+    codes=True,
 )
 class FlowConsistency(HDROp):
     """Forward-backward consistency masks of the flows of a stack (module form of :func:`flow_consistency`).

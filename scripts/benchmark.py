@@ -52,7 +52,10 @@ Threads: ``--threads`` goes to ``torch.set_num_threads`` and ``cv2.setNumThreads
 least squares) gets ``--blas-threads`` (default: ``--threads``) through the environment, set before numpy loads.
 A "parallel probe" times a tiny torch op with 1 and ``--threads`` threads at the start and the end: on a machine
 shared with other busy processes a multi-threaded op can wait a whole scheduler slice for its second thread, and a
-large gap there means the table measures contention rather than code.
+large gap there means the table measures contention rather than code. Each row also records (Linux) how many CPUs'
+worth of time other processes ran, and the hypervisor stole, while it was timed (column "others / steal", key
+``cpu`` in the JSON): both about 0 on a quiet machine. Contention from outside the VM (another tenant's use of the
+host's caches, memory or sibling hyperthreads) shows in neither, only in slower timings.
 
 ``--competing-load DUTY`` (0 < DUTY <= 1) measures how each library copes with a machine that other work keeps
 busy: a separate process spins on the CPU for DUTY of every 4 ms (sleeping the rest) from before the first row to
@@ -939,6 +942,33 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
+def cpu_snapshot() -> dict[str, float] | None:
+    """CPU time so far (Linux ``/proc``, else None): the machine's busy and steal seconds (all CPUs) and this
+    process's own (its threads; the --competing-load spinner is a process of its own, so it counts among the
+    others), with the wall clock. Two snapshots give :func:`cpu_share`."""
+    try:
+        fields = pathlib.Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+        own = pathlib.Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    tick = os.sysconf("SC_CLK_TCK")
+    user, nice, system, idle, iowait, irq, softirq, steal = (int(v) for v in fields[:8])
+    return {"wall": time.perf_counter(), "busy": (user + nice + system + irq + softirq) / tick,
+            "steal": steal / tick, "own": (int(own[11]) + int(own[12])) / tick}
+
+
+def cpu_share(a: dict[str, float] | None, b: dict[str, float] | None) -> dict[str, float] | None:
+    """Between two :func:`cpu_snapshot` s: the CPUs' worth of time that OTHER processes ran (``others``, e.g. 0.5 =
+    half a core) and that the hypervisor stole from this VM (``steal``); both should be about 0 on a quiet machine.
+    The benchmark's own threads are not counted (``own``: CPUs' worth this process used)."""
+    if a is None or b is None or b["wall"] <= a["wall"]:
+        return None
+    dt = b["wall"] - a["wall"]
+    own = (b["own"] - a["own"]) / dt
+    return {"others": max(0.0, (b["busy"] - a["busy"]) / dt - own), "steal": (b["steal"] - a["steal"]) / dt,
+            "own": own}
+
+
 CONTENDED_MS = 1.0  # probe ms per tiny op at or above which a row counts as measured under contention
 
 
@@ -948,7 +978,9 @@ def run_row(op_label: str, op_kind: str, size: str, s: Scene, args) -> dict[str,
     calls = make_calls(op_kind, s, colour_samples=args.colour_samples)
     probes = [parallel_probe(args.threads)]
     runnable = {lib: c for lib, c in calls.items() if not isinstance(c, str)}
+    before = cpu_snapshot()
     timed, outs = time_calls(runnable, repeats=args.repeats, single_run_above=args.single_run_above)
+    row["cpu"] = cpu_share(before, cpu_snapshot())  # what else ran while the row was timed
     for lib in LIBS:
         c = calls[lib]
         if isinstance(c, str):
@@ -1031,13 +1063,17 @@ def _fmt_ms(res: dict[str, Any]) -> str:
     return text + ("*" if res.get("single_run") else "")
 
 
+def _fmt_cpu(cpu: dict[str, float] | None) -> str:
+    return "n/a" if not cpu else f"{cpu['others']:.2f} / {cpu['steal']:.2f}"
+
+
 def _fmt_ratio(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.2f}x"
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
     head = ["op", "size", "torchhdr ms", "opencv ms", "colour-hdri ms", "ratio vs opencv", "ratio vs colour",
-            "target", "status", "probe ms/op"]
+            "target", "status", "probe ms/op", "others / steal"]
     lines = []
     for r in rows:
         tgt = r.get("target")
@@ -1052,7 +1088,7 @@ def print_table(rows: list[dict[str, Any]]) -> None:
             ttxt = f"<= {tgt['limit']:.1f}x opencv"
         lines.append([r["op"], r["size"], _fmt_ms(r["torchhdr"]), _fmt_ms(r["opencv"]), _fmt_ms(r["colour_hdri"]),
                       _fmt_ratio(r.get("ratio_opencv")), _fmt_ratio(r.get("ratio_colour")), ttxt,
-                      r.get("status") or "-", f"{r['probe_ms_per_op']:.3f}"])
+                      r.get("status") or "-", f"{r['probe_ms_per_op']:.3f}", _fmt_cpu(r.get("cpu"))])
     widths = [max(len(h), *(len(ln[i]) for ln in lines)) if lines else len(h) for i, h in enumerate(head)]
 
     def fmt(cells):
@@ -1067,6 +1103,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
     print("ratio = torchhdr time / baseline time (< 1 means torchhdr is faster).")
     print("probe ms/op: worst time of a tiny torch op with --threads threads, before/after the row (normally"
           " ~0.01-0.05; >= 1 means other processes held the cores and the row's timings include waiting for them).")
+    print("others / steal: CPUs' worth of time that other processes ran / the hypervisor stole while the row was timed"
+          " (/proc/stat; about 0 on a quiet machine; 2 threads of every library compete with them).")
     for op, note in NOTES.items():
         print(f"  {op}: {note}")
     for r in rows:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
-import os
 import pathlib
 import subprocess
 import sys
@@ -85,22 +84,22 @@ def test_bad_arguments_exit_with_a_message(bench, capsys):
 
 
 def test_competing_load_spins_while_it_runs_and_is_stopped(bench):
-    """--competing-load's child really burns CPU (its CPU time grows with wall time) and is gone after stop."""
+    """--competing-load's child really burns CPU, the per-row accounting (cpu_share) sees it as other processes'
+    time (not the benchmark's own), and it is gone after stop."""
     assert bench.start_competing_load(0.0) is None
+    if bench.cpu_snapshot() is None:
+        pytest.skip("no /proc to account CPU time with")
     proc = bench.start_competing_load(1.0)
     try:
-        def cpu_s() -> float:  # utime + stime of the child, from /proc (Linux)
-            fields = pathlib.Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-        if not pathlib.Path(f"/proc/{proc.pid}/stat").exists():
-            pytest.skip("no /proc to read the child's CPU time from")
-        c0, t0 = cpu_s(), time.perf_counter()
+        a = bench.cpu_snapshot()
         time.sleep(0.5)
-        assert cpu_s() - c0 >= 0.25 * (time.perf_counter() - t0)  # spinning (not asleep), even on a busy machine
+        share = bench.cpu_share(a, bench.cpu_snapshot())
+        assert share["others"] >= 0.25  # spinning (not asleep), even on a busy machine
+        assert share["own"] < 0.2 and share["steal"] >= 0.0  # the test process itself slept
     finally:
         bench.stop_competing_load(proc)
     assert proc.poll() is not None
+    assert bench.cpu_share(None, a) is None and bench.cpu_share(a, a) is None
 
 
 def test_quick_run_writes_every_row_with_positive_times(tmp_path):
@@ -122,6 +121,8 @@ def test_quick_run_writes_every_row_with_positive_times(tmp_path):
 
     rows = data["rows"]
     sizes = data["args"]["sizes"]
+    if pathlib.Path("/proc/stat").exists():  # what else ran during each row, in CPUs' worth
+        assert all(r["cpu"]["others"] >= 0.0 and r["cpu"]["steal"] >= 0.0 and r["cpu"]["own"] > 0.0 for r in rows)
     expected = {(op, size) for op in ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf",
                                       "align_mtb", "align_row_column", "align_mtb_u8", "align_row_column_u8",
                                       "fuse_mertens", "fuse_mertens_u8", "merge_u8", "patchmatch", "deghost_flow",

@@ -1,4 +1,4 @@
-"""``torchhdr`` command: run, calibrate, list-ops, describe, validate, demo.
+"""``torchhdr`` command: run, calibrate, tonemap, list-ops, describe, validate, demo.
 
 Every error a user can cause (bad config, unreadable stack, missing exposure) is printed as one line
 ``torchhdr: error: ...`` with exit status 2; in ``run`` a bad stack is reported and the others still run
@@ -97,14 +97,14 @@ def eval_fraction(text: str) -> float:
     return float(text)
 
 
-def _progress(iterable, total: int, desc: str, enabled: bool):
+def _progress(iterable, total: int, desc: str, enabled: bool, unit: str = "stack"):
     if not enabled:
         return iterable
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover
         return iterable
-    return tqdm(iterable, total=total, desc=desc, unit="stack", file=sys.stderr)
+    return tqdm(iterable, total=total, desc=desc, unit=unit, file=sys.stderr)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -406,19 +406,25 @@ def plot_response(path: pathlib.Path, response: torch.Tensor, title: str = "") -
         img.save(tmp, format="PNG")
 
 
+def _op_args(texts: Sequence[str] | None, example: str) -> dict[str, Any]:
+    """``--set ARG=VALUE`` options of a single-op command as op arguments (values parsed as YAML)."""
+    import yaml
+
+    opts: dict[str, Any] = {}
+    for text in texts or []:
+        if "=" not in text:
+            raise ConfigError(f"--set {text!r}: expected ARG=VALUE, e.g. {example}")
+        k, v = text.split("=", 1)
+        opts[k.strip()] = yaml.safe_load(v)
+    return opts
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from ..io import read_stack
     from ..pipeline import build_op
 
     device = _device(args.device)
-    opts: dict[str, Any] = {}
-    for text in args.set or []:
-        if "=" not in text:
-            raise ConfigError(f"--set {text!r}: expected ARG=VALUE, e.g. smoothness=20")
-        import yaml
-
-        k, v = text.split("=", 1)
-        opts[k.strip()] = yaml.safe_load(v)
+    opts = _op_args(args.set, "smoothness=20")
     op = build_op(f"calibration.{args.method}", opts, where=f"calibrate --method {args.method}").to(device)
     stack = read_stack(
         pathlib.Path(args.stack), exposures=_parse_exposures(args.exposures), require_exposure=not args.estimate_exposures
@@ -451,6 +457,138 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"wrote {args.out} ({response.shape[1]} rows x {response.shape[0]} columns)"
           + (f" and {args.plot}" if args.plot else ""))
     return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# tonemap
+
+#: radiance files ``tonemap`` reads (suffix -> reader name)
+RADIANCE_SUFFIXES = {".exr": "exr", ".hdr": "hdr", ".pic": "hdr"}
+
+
+def _radiance_files(inputs: Sequence[str]) -> list[pathlib.Path]:
+    """The radiance files named by ``inputs``: files as given, folders as their ``.exr`` / ``.hdr`` files in name
+    order. A missing input or a folder without radiance files is a :class:`StackReadError`."""
+    from ..core.errors import StackReadError
+
+    files: list[pathlib.Path] = []
+    for text in inputs:
+        path = pathlib.Path(text)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in RADIANCE_SUFFIXES)
+            if not found:
+                raise StackReadError(f"{path}: no radiance files (expected {', '.join(RADIANCE_SUFFIXES)}) in the folder")
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            raise StackReadError(f"{path}: no such file or folder")
+    return files
+
+
+def read_radiance(path: pathlib.Path) -> torch.Tensor:
+    """A radiance file as ``(C, H, W)`` float32: OpenEXR (:func:`~torchhdr.io.read_exr`) or Radiance RGBE
+    (:func:`~torchhdr.io.read_hdr`), chosen by the suffix; another suffix is a :class:`StackReadError`."""
+    from ..core.errors import StackReadError
+    from ..io import read_exr, read_hdr
+
+    kind = RADIANCE_SUFFIXES.get(path.suffix.lower())
+    if kind is None:
+        raise StackReadError(f"{path}: expected a radiance file ({', '.join(RADIANCE_SUFFIXES)}), got suffix "
+                             f"{path.suffix or '(none)'!r}")
+    return read_exr(path) if kind == "exr" else read_hdr(path)
+
+
+def _tonemap_op(op_name: str | None, preset: str | None, sets: Sequence[str] | None):
+    """The tone mapping op of ``torchhdr tonemap``: ``--op`` (short or full name; default: the preset's op, else
+    ``reinhard2002``) with the preset's arguments (``configs/ops/tonemap/<preset>.yaml`` or a path) under the
+    ``--set`` ones."""
+    from ..pipeline import build_op
+    from ..pipeline.config import preset_args, preset_op
+    from ..pipeline.registry import list_ops
+
+    names = [n for n in list_ops() if n.startswith("tonemap.")]
+    if op_name is None and preset is not None:
+        op_name = preset_op("tonemap", preset, pathlib.Path.cwd(), "tonemap --preset")
+    full = op_name if op_name is None or op_name.startswith("tonemap.") else f"tonemap.{op_name}"
+    full = full or "tonemap.reinhard2002"
+    if full not in names:
+        short = ", ".join(n.removeprefix("tonemap.") for n in names)
+        raise ConfigError(f"tonemap --op: expected one of {short}, got {op_name!r}")
+    opts = preset_args(full, preset, pathlib.Path.cwd(), "tonemap --preset") if preset else {}
+    opts.update(_op_args(sets, "key=0.36"))
+    return build_op(full, opts, where=f"tonemap --op {full.removeprefix('tonemap.')}")
+
+
+def _sequence_chunks(n: int, size: int, temporal: object) -> list[tuple[int, int, int]]:
+    """``(start, first_written, end)`` frame ranges of a sequence of ``n`` frames in batches of ``size``: an int
+    window ``k`` needs the ``k - 1`` frames before a batch (they are tone mapped again, not written), so every
+    frame gets the key of the whole sequence; an exponential moving average (float) needs all earlier frames, so
+    the sequence is one batch."""
+    if isinstance(temporal, float) and temporal > 0.0:
+        return [(0, 0, n)]
+    lead = temporal - 1 if isinstance(temporal, int) and temporal > 1 else 0
+    return [(max(0, s - lead), s, min(n, s + size)) for s in range(0, n, size)]
+
+
+def cmd_tonemap(args: argparse.Namespace) -> int:
+    from ..core.errors import ShapeError
+    from ..io import write_image
+
+    device = _device(args.device)
+    op = _tonemap_op(args.op, args.preset, args.set).to(device)
+    config = op.get_config()
+    temporal = config.get("temporal")
+    if temporal not in (None, 1, 0.0) and not args.sequence:
+        raise ConfigError(f"tonemap: temporal={temporal!r} smooths the key over the frames of a video; add "
+                          f"--sequence (the inputs are then its frames, in order)")
+    if args.batch_size < 1:
+        raise ConfigError(f"--batch-size: expected >= 1, got {args.batch_size}")
+    files = _radiance_files(args.inputs)
+    out_dir = pathlib.Path(args.out)
+    targets: dict[pathlib.Path, pathlib.Path] = {}
+    for f in files:
+        dst = out_dir / f"{f.stem}.png"
+        if dst in targets:
+            raise ConfigError(f"tonemap: {targets[dst]} and {f} would both be written to {dst}")
+        targets[dst] = f
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0, started = time.perf_counter(), _now()
+    statuses = [{"input": str(f), "output": dst.name, "status": "pending"} for dst, f in targets.items()]
+
+    def write(i: int, ldr: torch.Tensor) -> None:
+        write_image(out_dir / statuses[i]["output"], ldr.float().cpu().clamp(0, 1), bits=args.bits)
+        statuses[i]["status"] = "ok"
+
+    if args.sequence:  # one video: every frame read first (same size), batches in order
+        frames = [read_radiance(f) for f in files]
+        for f, x in zip(files, frames):
+            if x.shape != frames[0].shape:
+                raise ShapeError(f"tonemap --sequence: {f} is {tuple(x.shape)}, the first frame {files[0]} "
+                                 f"{tuple(frames[0].shape)}; the frames of a sequence must have one size")
+        for start, first, end in _progress(_sequence_chunks(len(files), args.batch_size, temporal),
+                                           -(-len(files) // args.batch_size), "frames", not args.quiet, "batch"):
+            with torch.no_grad():
+                ldr = op(torch.stack(frames[start:end]).to(device))
+            for i in range(first, end):
+                write(i, ldr[i - start])
+    else:  # independent images: a bad one is reported, the others still run
+        for i, f in enumerate(_progress(files, len(files), "images", not args.quiet, "image")):
+            try:
+                with torch.no_grad():
+                    write(i, op(read_radiance(f).unsqueeze(0).to(device))[0])
+            except (TorchHDRError, RuntimeError) as exc:
+                statuses[i].update(status="error", error=f"{type(exc).__name__}: {exc}")
+    report = {"started": started, "seconds": round(time.perf_counter() - t0, 4), "op": op.op_name,
+              "args": config, "sequence": bool(args.sequence), "device": str(device),
+              "threads": torch.get_num_threads(), "versions": _versions(), "images": statuses}
+    _write_text_atomic(out_dir / "tonemap.json", json.dumps(report, indent=2, default=str))
+    bad = [s for s in statuses if s["status"] != "ok"]
+    for s in bad:
+        print(f"torchhdr: {s['input']} failed: {s.get('error')}", file=sys.stderr)
+    if not args.quiet:
+        print(f"{len(statuses) - len(bad)}/{len(statuses)} images written to {out_dir}")
+    return EXIT_SOME_FAILED if bad else EXIT_OK
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -586,6 +724,24 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--device", default="cpu")
     _add_threads(c)
     c.set_defaults(func=cmd_calibrate)
+
+    t = sub.add_parser("tonemap", help="tone map radiance files (EXR / Radiance HDR) into display images")
+    t.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="an .exr / .hdr file, or a folder of them (read in name order)")
+    t.add_argument("--out", required=True, help="output folder: <name>.png per input, and tonemap.json")
+    t.add_argument("--op", help="reinhard2002 (default), reinhard2002_local, drago2003, kim_hong2006, log or gamma")
+    t.add_argument("--preset", help="op preset: configs/ops/tonemap/<NAME>.yaml (drago_opencv, kim_hong2006_global, "
+                                    "reinhard2002_video) or a YAML path; names its op unless --op is given")
+    t.add_argument("--set", action="append", metavar="ARG=VALUE", help="op argument, e.g. key=0.36 (repeatable)")
+    t.add_argument("--sequence", action="store_true",
+                   help="the inputs are the frames of one video, in order: processed in batches that carry the "
+                        "temporal key smoothing (temporal=K: exact for any --batch-size; a float memory: one batch)")
+    t.add_argument("--batch-size", type=int, default=16, help="frames per batch with --sequence (default 16)")
+    t.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth of the PNGs (default 8)")
+    t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (default cpu)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_threads(t)
+    t.set_defaults(func=cmd_tonemap)
 
     lo = sub.add_parser("list-ops", help="list registered ops")
     lo.set_defaults(func=cmd_list_ops)

@@ -109,7 +109,7 @@ def load_config(source: str | pathlib.Path | dict[str, Any], overrides: Iterable
         step = cfg["steps"][_index(cfg["steps"], parts[1], text)]
         if not isinstance(name, str):
             raise ConfigError(f"override {text!r}: a preset is a name or path, got {name!r}")
-        step["args"] = {**step["args"], **_preset_args(step["op"], name, pathlib.Path.cwd(), where)}
+        step["args"] = {**step["args"], **preset_args(step["op"], name, pathlib.Path.cwd(), where)}
     cfg = apply_overrides(cfg, [o for o in overrides if o not in presets and o not in ops])
     return validate_config(cfg, where=where)
 
@@ -178,20 +178,31 @@ def resolve_presets(cfg: dict[str, Any], *, base: pathlib.Path, where: str = "co
         name = step.pop("preset", None)
         if name is None:
             continue
-        step["args"] = {**_preset_args(step["op"], name, base, f"{where}: step {i}"), **step.get("args", {})}
+        step["args"] = {**preset_args(step["op"], name, base, f"{where}: step {i}"), **step.get("args", {})}
     return cfg
 
 
-def _preset_args(op: str, name: str, base: pathlib.Path, where: str) -> dict[str, Any]:
-    """The arguments of preset ``name`` (a path relative to ``base``, or ``configs/ops/<area>/<name>.yaml``)."""
-    area = op.split(".")[0]
+def preset_path(area: str, name: str, base: pathlib.Path, where: str) -> pathlib.Path:
+    """The file of op preset ``name`` for ops of ``area`` (e.g. ``tonemap``): a path relative to ``base``, or a
+    shipped ``configs/ops/<area>/<name>.yaml``; a :class:`ConfigError` listing the shipped ones otherwise."""
     candidates = [base / name, CONFIG_DIR / "ops" / area / f"{name}.yaml", CONFIG_DIR / "ops" / area / name]
     path = next((p for p in candidates if p.is_file()), None)
     if path is None:
         avail = sorted(p.stem for p in (CONFIG_DIR / "ops" / area).glob("*.yaml"))
-        raise ConfigError(
-            f"{where} ({op}): preset {name!r} not found; presets for '{area}': {', '.join(avail) or 'none'}"
-        )
+        raise ConfigError(f"{where}: preset {name!r} not found; presets for '{area}': {', '.join(avail) or 'none'}")
+    return path
+
+
+def preset_op(area: str, name: str, base: pathlib.Path, where: str) -> str | None:
+    """The op a preset file names in its ``op`` field (None when it has none or is a bare mapping of arguments)."""
+    doc = _read_yaml(preset_path(area, name, base, where), "preset")
+    op = doc.get("op") if isinstance(doc, dict) and "args" in doc else None
+    return op if isinstance(op, str) else None
+
+
+def preset_args(op: str, name: str, base: pathlib.Path, where: str) -> dict[str, Any]:
+    """The arguments of preset ``name`` (a path relative to ``base``, or ``configs/ops/<area>/<name>.yaml``)."""
+    path = preset_path(op.split(".")[0], name, base, f"{where} ({op})")
     preset = _read_yaml(path, "preset")
     if isinstance(preset, dict) and set(preset) <= {"op", "args", "description"} and "args" in preset:
         if "op" in preset and preset["op"] != op:

@@ -111,6 +111,24 @@ def test_tonemap_sequence_batches_carry_the_temporal_key_exactly(tmp_path, op, t
     assert json.loads((out / "tonemap.json").read_text())["sequence"]
 
 
+@pytest.mark.parametrize("fmt,bits", [("tif", 16), ("jpg", 8)])
+def test_tonemap_other_formats(tmp_path, fmt, bits):
+    ramp = torch.linspace(0.01, 40.0, 32)
+    x = torch.stack([ramp.outer(torch.linspace(0.2, 1.0, 24)).t() * f for f in (1.0, 0.7, 0.4)])  # smooth: JPEG
+    write_exr(tmp_path / "x.exr", x)
+    out = tmp_path / "out"
+    assert main(["tonemap", str(tmp_path / "x.exr"), "--out", str(out), "--format", fmt, "--bits", str(bits),
+                 "--quiet"]) == 0
+    info = read_image_info(out / f"x.{fmt}")
+    assert info.bits == bits and info.channels == 3
+    want = tonemap_reinhard2002(x[None])[0]
+    got = read_image(out / f"x.{fmt}")
+    if fmt == "tif":
+        assert float((got - want).abs().max()) <= 0.5 / 65535 + 1e-6
+    else:  # lossy, quality 95
+        assert float((got - want).abs().mean()) <= 2 / 255
+
+
 def test_sequence_chunks():
     assert _sequence_chunks(5, 2, None) == [(0, 0, 2), (2, 2, 4), (4, 4, 5)]
     assert _sequence_chunks(5, 2, 2) == [(0, 0, 2), (1, 2, 4), (3, 4, 5)]
@@ -149,4 +167,6 @@ def test_tonemap_user_errors_exit_2_before_any_work(tmp_path, capsys):
     assert "must have one size" in capsys.readouterr().err
     assert main(["tonemap", str(tmp_path / "b.exr"), "--out", out, "--sequence", "--batch-size", "0"]) == 2
     assert "--batch-size" in capsys.readouterr().err
+    assert main(["tonemap", str(tmp_path / "b.exr"), "--out", out, "--format", "jpg", "--bits", "16"]) == 2
+    assert "JPEG files are 8-bit" in capsys.readouterr().err
     assert not (tmp_path / "out" / "b.png").exists()

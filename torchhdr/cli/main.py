@@ -544,11 +544,13 @@ def cmd_tonemap(args: argparse.Namespace) -> int:
                           f"--sequence (the inputs are then its frames, in order)")
     if args.batch_size < 1:
         raise ConfigError(f"--batch-size: expected >= 1, got {args.batch_size}")
+    if args.format == "jpg" and args.bits != 8:
+        raise ConfigError(f"--bits {args.bits}: JPEG files are 8-bit; use --format png or tif for 16 bits")
     files = _radiance_files(args.inputs)
     out_dir = pathlib.Path(args.out)
     targets: dict[pathlib.Path, pathlib.Path] = {}
     for f in files:
-        dst = out_dir / f"{f.stem}.png"
+        dst = out_dir / f"{f.stem}.{args.format}"
         if dst in targets:
             raise ConfigError(f"tonemap: {targets[dst]} and {f} would both be written to {dst}")
         targets[dst] = f
@@ -728,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("tonemap", help="tone map radiance files (EXR / Radiance HDR) into display images")
     t.add_argument("inputs", nargs="+", metavar="INPUT",
                    help="an .exr / .hdr file, or a folder of them (read in name order)")
-    t.add_argument("--out", required=True, help="output folder: <name>.png per input, and tonemap.json")
+    t.add_argument("--out", required=True, help="output folder: <name>.<format> per input, and tonemap.json")
     t.add_argument("--op", help="reinhard2002 (default), reinhard2002_local, drago2003, kim_hong2006, log or gamma")
     t.add_argument("--preset", help="op preset: configs/ops/tonemap/<NAME>.yaml (drago_opencv, kim_hong2006_global, "
                                     "reinhard2002_video) or a YAML path; names its op unless --op is given")
@@ -737,7 +739,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the inputs are the frames of one video, in order: processed in batches that carry the "
                         "temporal key smoothing (temporal=K: exact for any --batch-size; a float memory: one batch)")
     t.add_argument("--batch-size", type=int, default=16, help="frames per batch with --sequence (default 16)")
-    t.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth of the PNGs (default 8)")
+    t.add_argument("--format", choices=("png", "tif", "jpg"), default="png", help="output format (default png)")
+    t.add_argument("--bits", type=int, choices=(8, 16), default=8,
+                   help="bit depth of the outputs (default 8; 16 for png and tif)")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (default cpu)")
     t.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     _add_threads(t)

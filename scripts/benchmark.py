@@ -24,6 +24,9 @@ shared machine hits all of them alike instead of biasing their ratio:
 * ``tonemap_drago``: torchhdr ``tonemap_drago2003`` with the ``drago_opencv`` preset (configs/ops/tonemap/
   drago_opencv.yaml: the same algorithm, same output) vs OpenCV ``createTonemapDrago()`` (gamma 1, saturation 1,
   bias 0.85) on the float32 radiance; colour-hdri has no Drago operator.
+* ``tonemap_reinhard2005``: torchhdr ``tonemap_reinhard2005`` with the ``reinhard2005_opencv`` preset vs OpenCV
+  ``createTonemapReinhard()`` (its defaults; the same algorithm and output) and colour-hdri
+  ``tonemapping_operator_Reinhard2004`` (the same paper, its own reading of it).
 * ``align_mtb`` / ``align_row_column``: torchhdr ``align_mtb`` (robust default) / ``align_row_column`` on frames
   translated by known shifts (``SHAKE``) vs OpenCV ``AlignMTB`` (its defaults) on the same frames: grey conversion
   plus ``calculateShift`` of every frame against the middle one; quality = fraction of shifts recovered exactly.
@@ -135,8 +138,8 @@ STOP_SPACING = 2.0  # stops between consecutive frames
 SCENE_STOPS = 12.0  # dynamic range of the synthetic scene
 DEFAULT_SIZES = "1024x768,4000x3000"
 QUICK_SIZES = "256x192"
-ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "robertson", "imf", "align_mtb", "align_row_column",
-           "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "fuse_mertens_u8", "merge_u8", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
+ALL_OPS = ("calibrate_merge", "merge", "tonemap", "tonemap_drago", "tonemap_reinhard2005", "robertson", "imf",
+           "align_mtb", "align_row_column", "align_mtb_u8", "align_row_column_u8", "fuse_mertens", "fuse_mertens_u8", "merge_u8", "patchmatch", "deghost_flow", "deghost_sen2012", "batch")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -235,7 +238,8 @@ def _torch_op(name: str):
     import importlib
 
     area = {"calibrate_debevec": "calibration", "calibrate_robertson": "calibration", "merge_debevec": "merge",
-            "tonemap_reinhard2002": "tonemap", "tonemap_drago2003": "tonemap", "imf_histogram": "imf",
+            "tonemap_reinhard2002": "tonemap", "tonemap_drago2003": "tonemap", "tonemap_reinhard2005": "tonemap",
+            "imf_histogram": "imf",
             "align_mtb": "align",
             "align_row_column": "align", "fuse_mertens": "fusion", "patchmatch_search": "patchmatch",
             "flow_to_reference": "flow", "merge_flow": "merge", "deghost_sen2012": "deghost"}[name]
@@ -277,8 +281,8 @@ def make_calls(op: str, s: Scene, *, colour_samples: int = 1000) -> dict[str, An
         return _align_calls(op, s)
     if op in ("fuse_mertens", "fuse_mertens_u8"):
         return _fusion_calls(s, codes=op.endswith("_u8"))
-    if op == "tonemap_drago":
-        return _drago_calls(s)
+    if op in SAME_TONEMAP:
+        return _same_tonemap_calls(op, s)
     if op == "patchmatch":
         return _patchmatch_calls(s)
     if op in ("deghost_flow", "deghost_sen2012"):
@@ -619,35 +623,57 @@ def peak_extra_mb(setup: Callable[[], Any], call: Callable[[Any], Any]) -> float
         return None
 
 
-def _drago_calls(s: Scene) -> dict[str, Any]:
-    """tonemap_drago: torchhdr ``tonemap_drago2003`` with the ``drago_opencv`` preset vs cv2.createTonemapDrago()
-    (its defaults) on the same radiance (float32 RGB tensors / float32 BGR arrays)."""
-    nothing = lambda: None  # noqa: E731
+#: same-algorithm tone mapping rows: torchhdr function, its OpenCV preset, the cv2 factory, colour-hdri's function
+#: (or why there is none)
+SAME_TONEMAP = {
+    "tonemap_drago": ("tonemap_drago2003", "drago_opencv", "createTonemapDrago", "no Drago operator"),
+    "tonemap_reinhard2005": ("tonemap_reinhard2005", "reinhard2005_opencv", "createTonemapReinhard",
+                             "tonemapping_operator_Reinhard2004"),
+}
+
+
+def _same_tonemap_calls(op: str, s: Scene) -> dict[str, Any]:
+    """tonemap_drago / tonemap_reinhard2005: torchhdr with the OpenCV preset (the same algorithm, same output) vs
+    the cv2 tone mapper with its defaults on the same radiance (float32 RGB tensors / float32 BGR arrays; a fresh
+    cv2 object per call, made untimed: OpenCV 5.1's TonemapReinhard changes its stored intensity on every call), and
+    colour-hdri's function of the same name where it has one (float64 arrays)."""
+    fn_name, preset_name, factory, co_name = SAME_TONEMAP[op]
     calls: dict[str, Any] = {}
+    nothing = lambda: None  # noqa: E731
     try:
-        fn = _torch_op("tonemap_drago2003")
+        fn = _torch_op(fn_name)
         import yaml
 
-        preset = yaml.safe_load((REPO / "torchhdr" / "configs" / "ops" / "tonemap" / "drago_opencv.yaml").read_text())
+        preset = yaml.safe_load((REPO / "torchhdr" / "configs" / "ops" / "tonemap" / f"{preset_name}.yaml").read_text())
         kw = dict(preset["args"])
     except Exception as exc:
         calls["torchhdr"] = f"unavailable: {type(exc).__name__}: {exc}"
     else:
-        def t_drago(_):
+        def t_tonemap(_):
             with torch.inference_mode():
                 return fn(s.t_radiance, **kw)
 
-        calls["torchhdr"] = (nothing, t_drago)
+        calls["torchhdr"] = (nothing, t_tonemap)
     if cv2 is None:
         calls["opencv"] = "unavailable: cv2 not installed"
     else:
-        tm = cv2.createTonemapDrago()  # gamma 1.0, saturation 1.0, bias 0.85
+        def c_tonemap(tms):
+            return [tm.process(hdr) for tm, hdr in zip(tms, s.cv_radiance)]
 
-        def c_drago(_):
-            return [tm.process(hdr) for hdr in s.cv_radiance]
+        calls["opencv"] = (lambda: [getattr(cv2, factory)() for _ in s.cv_radiance], c_tonemap)
+    if not co_name.startswith("tonemapping_operator_"):
+        calls["colour_hdri"] = f"unavailable: colour-hdri has {co_name}"
+    elif colour_hdri is None:
+        calls["colour_hdri"] = "unavailable: colour-hdri not installed"
+    else:
+        co_fn = getattr(colour_hdri, co_name)
 
-        calls["opencv"] = (nothing, c_drago)
-    calls["colour_hdri"] = "unavailable: colour-hdri has no Drago operator"
+        def co_tonemap(_):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return [co_fn(hdr) for hdr in s.co_radiance]
+
+        calls["colour_hdri"] = (nothing, co_tonemap)
     return calls
 
 
@@ -821,6 +847,8 @@ NOTES = {
     "merge_u8": "merge_debevec on uint8 codes (the bytes cv2 gets); same true inverse response given to all",
     "tonemap": "ours Reinhard2002 global+sRGB; cv2 Reinhard-Devlin gamma 2.2; colour Reinhard2004 linear",
     "tonemap_drago": "tonemap_drago2003 preset drago_opencv vs cv2.createTonemapDrago() (same algorithm)",
+    "tonemap_reinhard2005": "tonemap_reinhard2005 preset reinhard2005_opencv vs cv2.createTonemapReinhard() (same "
+                            "algorithm) and colour Reinhard2004 (same paper, its own reading of it)",
     "robertson": "Robertson 2003 calibration, defaults of both (30 iterations, threshold 0.01)",
     "imf": "imf_histogram, 256 levels, N = --frames (issue 3's target: < 1 s at 4000x3000, N = 5: use --frames 5)",
     "batch": "calibrate+merge+tonemap; baselines loop over the stacks",

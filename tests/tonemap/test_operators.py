@@ -18,6 +18,7 @@ from torchhdr.tonemap import (
     tonemap_log,
     tonemap_reinhard2002,
     tonemap_reinhard2002_local,
+    tonemap_reinhard2005,
 )
 
 #: name -> (function, kwargs): every tone mapper and its main modes
@@ -29,6 +30,10 @@ OPERATORS = {
     "drago2003_b07": (tonemap_drago2003, {"bias": 0.7}),
     "drago2003_opencv": (tonemap_drago2003, {"variant": "opencv", "gamma": 1.0}),
     "drago2003_sat": (tonemap_drago2003, {"saturation": 0.6}),
+    "reinhard2005": (tonemap_reinhard2005, {}),
+    "reinhard2005_adapt": (tonemap_reinhard2005, {"light_adapt": 0.4, "color_adapt": 0.6, "intensity": 1.5}),
+    "reinhard2005_opencv": (tonemap_reinhard2005, {"variant": "opencv", "gamma": 1.0}),
+    "reinhard2005_m": (tonemap_reinhard2005, {"contrast": 0.5, "intensity": -2.0}),
     "kim_hong2006_global": (tonemap_kim_hong2006, {"local": False}),
     "kim_hong2006_local": (tonemap_kim_hong2006, {"iterations": 30}),
     "log": (tonemap_log, {}),
@@ -92,7 +97,7 @@ def test_global_operators_are_monotone_in_luminance(name):
     for c, tol in ((1, 0.0), (3, 4 * torch.finfo(torch.float64).eps)):
         x = ramp.expand(1, c, 2, -1).contiguous()
         for gamma in ("srgb", None):
-            kwg = {**kw, "gamma": gamma if gamma is not None or name != "drago2003_opencv" else 1.0}
+            kwg = {**kw, "gamma": gamma if gamma is not None or not name.endswith("_opencv") else 1.0}
             out = fn(x, **kwg)[0, :, 0]
             diff = out[:, 1:] - out[:, :-1]
             assert bool((diff >= -tol).all()), (name, c, gamma, float(diff.min()))
@@ -138,6 +143,9 @@ def test_scale_invariant(name, generator):
         ("tonemap.drago2003", tonemap_drago2003, {"variant": "opencv", "gamma": 1.0}),
         ("tonemap.kim_hong2006", tonemap_kim_hong2006, {"e": 0.1, "iterations": 20}),
         ("tonemap.log", tonemap_log, {"exposure": 3.0, "white": 50.0}),
+        ("tonemap.reinhard2005", tonemap_reinhard2005,
+         {"intensity": 1.0, "light_adapt": 0.5, "color_adapt": 0.2, "gamma": 2.2}),
+        ("tonemap.reinhard2005", tonemap_reinhard2005, {"variant": "opencv", "gamma": 1.0, "contrast": 0.7}),
     ],
 )
 def test_module_equals_function(op, fn, kw, generator):
@@ -195,6 +203,14 @@ def test_bad_radiance(name, x, err, msg):
         ("tonemap.log", {"white": 0.0}, "white: expected None or a finite number > 0"),
         ("tonemap.log", {"exposure": float("nan")}, "exposure: expected a finite number > 0"),
         ("tonemap.log", {"gamma": "rec709"}, "gamma: expected 'srgb'"),
+        ("tonemap.reinhard2005", {"intensity": float("inf")}, "intensity: expected a finite number"),
+        ("tonemap.reinhard2005", {"intensity": "dark"}, "intensity: expected a finite number"),
+        ("tonemap.reinhard2005", {"contrast": 1.5}, r"contrast: expected None \(from the image key\)"),
+        ("tonemap.reinhard2005", {"contrast": 0.0}, "contrast: expected a finite number > 0"),
+        ("tonemap.reinhard2005", {"light_adapt": 1.2}, r"light_adapt: expected a number in \[0, 1\]"),
+        ("tonemap.reinhard2005", {"color_adapt": -0.1}, "color_adapt: expected a finite number >= 0"),
+        ("tonemap.reinhard2005", {"variant": "cv2"}, "variant: expected one of 'paper', 'opencv'"),
+        ("tonemap.reinhard2005", {"delta": -1.0}, "delta: expected a finite number >= 0"),
     ],
 )
 def test_bad_arguments(op, kw, msg):

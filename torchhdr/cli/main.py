@@ -731,9 +731,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("inputs", nargs="+", metavar="INPUT",
                    help="an .exr / .hdr file, or a folder of them (read in name order)")
     t.add_argument("--out", required=True, help="output folder: <name>.<format> per input, and tonemap.json")
-    t.add_argument("--op", help="reinhard2002 (default), reinhard2002_local, drago2003, kim_hong2006, log or gamma")
-    t.add_argument("--preset", help="op preset: configs/ops/tonemap/<NAME>.yaml (drago_opencv, kim_hong2006_global, "
-                                    "reinhard2002_video) or a YAML path; names its op unless --op is given")
+    t.add_argument("--op", help="reinhard2002 (default), reinhard2002_local, reinhard2005, drago2003, kim_hong2006, "
+                                "log or gamma")
+    t.add_argument("--preset", help="op preset: configs/ops/tonemap/<NAME>.yaml (drago_opencv, reinhard2005_opencv, "
+                                    "kim_hong2006_global, reinhard2002_video) or a YAML path; names its op unless --op "
+                                    "is given")
     t.add_argument("--set", action="append", metavar="ARG=VALUE", help="op argument, e.g. key=0.36 (repeatable)")
     t.add_argument("--sequence", action="store_true",
                    help="the inputs are the frames of one video, in order: processed in batches that carry the "

@@ -1,10 +1,11 @@
-"""Tone mapping: Reinhard et al. 2002 (global, local dodging-and-burning, temporal key), Drago et al. 2003, Kim & Hong
-2006, logarithmic mapping and simple gamma display encoding."""
+"""Tone mapping: Reinhard et al. 2002 (global, local dodging-and-burning, temporal key), Reinhard & Devlin 2005
+(photoreceptor), Drago et al. 2003, Kim & Hong 2006, logarithmic mapping and simple gamma display encoding."""
 
 from .drago import TonemapDrago2003, drago2003_peak, tonemap_drago2003
 from .gamma import TonemapGamma, tonemap_gamma
 from .kim_hong import TonemapKimHong2006, kim_hong2006_exposure, tonemap_kim_hong2006
 from .log import TonemapLog, tonemap_log
+from .reinhard_devlin import TonemapReinhard2005, reinhard2005_contrast, tonemap_reinhard2005
 from .reinhard import (
     TonemapReinhard2002,
     TonemapReinhard2002Local,
@@ -22,10 +23,12 @@ __all__ = [
     "TonemapLog",
     "TonemapReinhard2002",
     "TonemapReinhard2002Local",
+    "TonemapReinhard2005",
     "drago2003_peak",
     "kim_hong2006_exposure",
     "reinhard2002_scale_space",
     "reinhard2002_statistics",
+    "reinhard2005_contrast",
     "smooth_log_average",
     "tonemap_drago2003",
     "tonemap_gamma",
@@ -33,4 +36,5 @@ __all__ = [
     "tonemap_log",
     "tonemap_reinhard2002",
     "tonemap_reinhard2002_local",
+    "tonemap_reinhard2005",
 ]

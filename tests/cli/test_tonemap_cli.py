@@ -11,7 +11,7 @@ import torch
 
 from torchhdr.cli.main import _sequence_chunks, main
 from torchhdr.io import read_image, read_image_info, write_exr, write_hdr
-from torchhdr.tonemap import tonemap_drago2003, tonemap_reinhard2002
+from torchhdr.tonemap import tonemap_drago2003, tonemap_reinhard2002, tonemap_reinhard2005
 
 
 def _radiance(seed: int, size=(18, 26), scale: float = 20.0) -> torch.Tensor:
@@ -90,24 +90,24 @@ def test_tonemap_reports_bad_files_and_still_writes_the_others(tmp_path, capsys)
 
 
 @pytest.mark.parametrize("op,temporal", [("reinhard2002", 2), ("reinhard2002", 3), ("drago2003", 2),
-                                         ("reinhard2002", 0.6)])
+                                         ("reinhard2002", 0.6), ("reinhard2005", 3)])
 def test_tonemap_sequence_batches_carry_the_temporal_key_exactly(tmp_path, op, temporal):
     """Frames of one video in batches of 2: every frame is tone mapped as in ONE batch of the whole sequence
     (an int window re-reads the frames before each batch; a float memory makes the sequence one batch)."""
-    frames = [_radiance(10 + i, scale=5.0 * 2.0**i) for i in range(5)]
+    frames = [_radiance(10 + i, scale=5.0 * 2.0**i).pow(1.0 + 0.4 * i) for i in range(5)]  # keys differ
     folder = tmp_path / "video"
     folder.mkdir()
     for i, x in enumerate(frames):
         write_exr(folder / f"frame_{i:03d}.exr", x)
     out = tmp_path / "out"
     assert main(["tonemap", str(folder), "--out", str(out), "--op", op, "--set", f"temporal={temporal}",
-                 "--sequence", "--batch-size", "2", "--quiet"]) == 0
-    fn = tonemap_reinhard2002 if op == "reinhard2002" else tonemap_drago2003
+                 "--sequence", "--batch-size", "2", "--bits", "16", "--quiet"]) == 0
+    fn = {"reinhard2002": tonemap_reinhard2002, "drago2003": tonemap_drago2003, "reinhard2005": tonemap_reinhard2005}[op]
     whole = fn(torch.stack(frames), temporal=temporal)
     alone = fn(frames[4][None])[0]
     for i in range(5):
-        _close_to_png(out / f"frame_{i:03d}.png", whole[i])
-    assert float((whole[4] - alone).abs().max()) > 2.0 / 255  # the smoothing matters for these frames
+        _close_to_png(out / f"frame_{i:03d}.png", whole[i], bits=16)
+    assert float((whole[4] - alone).abs().max()) > 1e-3  # the smoothing matters (16-bit codes resolve 8e-6)
     assert json.loads((out / "tonemap.json").read_text())["sequence"]
 
 

@@ -117,3 +117,30 @@ def test_blocked_path_equals_the_autograd_path(generator, variant, channels, mon
         fast = tonemap_reinhard2005(x, **kw)
         ref = tonemap_reinhard2005(x.clone().requires_grad_(True), **kw).detach()
         torch.testing.assert_close(fast, ref, rtol=0, atol=1e-12)
+
+
+def test_temporal_key_smoothing_is_causal_and_steadies_the_contrast(generator):
+    """temporal (batch = time): the contrast of frame i uses the log-averages of frames <= i only (so a prefix of a
+    video maps as in the whole video), a window of 1 changes nothing, and a sudden change of key is spread over the
+    window instead of switching at once."""
+    frames = torch.rand(6, 3, 8, 10, generator=generator, dtype=torch.float64).pow(3) + 1e-3
+    frames[3:] = frames[3:].pow(3)  # a change of key from frame 3 on
+    for variant in ("paper", "opencv"):
+        whole = tonemap_reinhard2005(frames, variant=variant, temporal=3, gamma=None)
+        torch.testing.assert_close(tonemap_reinhard2005(frames[:4], variant=variant, temporal=3, gamma=None),
+                                   whole[:4], rtol=0, atol=1e-12)
+        torch.testing.assert_close(tonemap_reinhard2005(frames, variant=variant, temporal=1, gamma=None),
+                                   tonemap_reinhard2005(frames, variant=variant, gamma=None), rtol=0, atol=0)
+    ll = torch.log(torch.stack([0.2126 * f[0] + 0.7152 * f[1] + 0.0722 * f[2] for f in frames]) + 1e-6)
+    own = reinhard2005_contrast(ll.unsqueeze(1))
+    smooth = reinhard2005_contrast(ll.unsqueeze(1), temporal=3)
+    assert torch.equal(own[0], smooth[0])
+    # by definition: the key of the window-averaged log minimum, maximum and mean
+    flat = ll.flatten(1)
+    stats = torch.stack([flat.amin(1), flat.amax(1), flat.mean(1)])
+    i = 4
+    lo, hi, mean = stats[:, i - 2 : i + 1].mean(dim=1)
+    torch.testing.assert_close(smooth[i], 0.3 + 0.7 * ((hi - mean) / (hi - lo)).pow(1.4))
+    assert own.diff().abs().max() > 1.5 * smooth.diff().abs().max()  # the change of key is spread out
+    x = (frames[:, :, :3, :3] + 0.1).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda t: tonemap_reinhard2005(t, temporal=0.5), (x,))

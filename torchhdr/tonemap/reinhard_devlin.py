@@ -19,6 +19,7 @@ from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
 from ._common import check_gamma, encode_display, row_blocks
+from .reinhard import check_temporal, smooth_log_average
 
 __all__ = ["TonemapReinhard2005", "reinhard2005_contrast", "tonemap_reinhard2005"]
 
@@ -35,7 +36,7 @@ def _check_unit(value: object, name: str) -> float:
     return v
 
 
-def _check_args(intensity, contrast, light_adapt, color_adapt, gamma, variant, delta):
+def _check_args(intensity, contrast, light_adapt, color_adapt, gamma, variant, delta, temporal):
     if isinstance(intensity, bool) or not isinstance(intensity, (int, float)) or not math.isfinite(intensity):
         raise ConfigError(f"intensity: expected a finite number (the paper's f', typically in [-8, 8]), "
                           f"got {intensity!r}")
@@ -45,27 +46,35 @@ def _check_args(intensity, contrast, light_adapt, color_adapt, gamma, variant, d
             raise ConfigError(f"contrast: expected None (from the image key) or a number in (0, 1], got {contrast!r}")
     return (float(intensity), contrast, _check_unit(light_adapt, "light_adapt"),
             _check_unit(color_adapt, "color_adapt"), check_gamma(gamma), check_choice(variant, "variant", VARIANTS),
-            check_positive(delta, "delta", allow_zero=True))
+            check_positive(delta, "delta", allow_zero=True), check_temporal(temporal))
 
 
-def reinhard2005_contrast(log_lum: torch.Tensor) -> torch.Tensor:
+def _contrast(lo: torch.Tensor, hi: torch.Tensor, mean: torch.Tensor, temporal: int | float | None) -> torch.Tensor:
+    """``m`` from per-image log minimum, maximum and mean luminance ``(B,)``; with ``temporal`` all three are first
+    averaged over the frames (causally, :func:`~torchhdr.tonemap.smooth_log_average`: in the log domain)."""
+    if temporal is not None:
+        lo, hi, mean = (torch.log(smooth_log_average(torch.exp(v.to(torch.float64)), temporal=temporal)).to(v.dtype)
+                        for v in (lo, hi, mean))
+    span = hi - lo
+    k = torch.where(span > 0, (hi - mean) / torch.where(span > 0, span, torch.ones_like(span)), torch.zeros_like(span))
+    return 0.3 + 0.7 * k.clamp(0.0, 1.0).pow(1.4)
+
+
+def reinhard2005_contrast(log_lum: torch.Tensor, *, temporal: int | float | None = None) -> torch.Tensor:
     """The contrast ``m = 0.3 + 0.7 k^1.4`` of Reinhard & Devlin's section 4 from log luminances.
 
     ``(B, 1, H, W) -> (B,)``: the key ``k = (log L_max - log L_av) / (log L_max - log L_min)`` (``log L_av`` the mean
-    of the log luminances), 0 for constant images (any ``m`` maps them to a constant).
+    of the log luminances, clamped to [0, 1]), 0 for constant images (any ``m`` maps them to a constant). With
+    ``temporal`` (video, batch = time) the log minimum, maximum and average are each averaged over the frames as
+    in :func:`~torchhdr.tonemap.smooth_log_average`, so the contrast does not flicker with the content.
 
     Example:
         >>> m = reinhard2005_contrast(torch.tensor([1e-3, 1e-2, 1.0]).log().view(1, 1, 1, 3))
         >>> round(float(m), 4)  # k = (0 - (log 1e-3 + log 1e-2) / 3) / (0 - log 1e-3) = 5 / 9
         0.6074
     """
-    b = log_lum.shape[0]
-    flat = log_lum.reshape(b, -1)
-    lo, hi = flat.amin(dim=1), flat.amax(dim=1)
-    mean = flat.mean(dim=1)
-    span = hi - lo
-    k = torch.where(span > 0, (hi - mean) / torch.where(span > 0, span, torch.ones_like(span)), torch.zeros_like(span))
-    return 0.3 + 0.7 * k.clamp(0.0, 1.0).pow(1.4)
+    flat = log_lum.reshape(log_lum.shape[0], -1)
+    return _contrast(flat.amin(dim=1), flat.amax(dim=1), flat.mean(dim=1), check_temporal(temporal))
 
 
 def _stretch(x: torch.Tensor) -> torch.Tensor:
@@ -87,6 +96,7 @@ def tonemap_reinhard2005(
     gamma: str | float | None = "srgb",
     variant: str = "paper",
     delta: float = 1e-6,
+    temporal: int | float | None = None,
 ) -> torch.Tensor:
     """Reinhard & Devlin's photoreceptor-inspired global tone mapping.
 
@@ -124,6 +134,8 @@ def tonemap_reinhard2005(
         gamma: ``"srgb"``, a power-law gamma (> 0) or None (linear). OpenCV's ``gamma`` is the power-law one.
         variant: ``"paper"`` or ``"opencv"`` (see above).
         delta: offset (>= 0) inside the log of the key, relative to the maximum luminance (``paper`` only).
+        temporal: video mode (batch = time): smooth the key's log statistics over frames (see
+            :func:`reinhard2005_contrast`; no effect with a given ``contrast``).
 
     Returns:
         display image ``(B, C, H, W)`` in [0, 1], dtype of ``radiance`` (half types computed in float32).
@@ -132,8 +144,8 @@ def tonemap_reinhard2005(
         DTypeError: ``radiance`` is not floating point.
         ShapeError: ``radiance`` is not ``(B, C, H, W)`` with 1 or 3 channels.
         ValueRangeError: NaN/Inf or negative radiance.
-        ConfigError: bad ``intensity``, ``contrast``, ``light_adapt``, ``color_adapt``, ``gamma``, ``variant`` or
-            ``delta``.
+        ConfigError: bad ``intensity``, ``contrast``, ``light_adapt``, ``color_adapt``, ``gamma``, ``variant``,
+            ``delta`` or ``temporal``.
 
     References:
         E. Reinhard and K. Devlin, "Dynamic Range Reduction Inspired by Photoreceptor Physiology", IEEE TVCG 11(1),
@@ -147,8 +159,8 @@ def tonemap_reinhard2005(
         >>> torch.allclose(tonemap_reinhard2005(hdr * 8), ldr, atol=1e-5)  # the paper variant: any units
         True
     """
-    f_prime, m_fixed, a, c_adapt, gamma_v, variant_v, delta_v = _check_args(
-        intensity, contrast, light_adapt, color_adapt, gamma, variant, delta)
+    f_prime, m_fixed, a, c_adapt, gamma_v, variant_v, delta_v, temporal_v = _check_args(
+        intensity, contrast, light_adapt, color_adapt, gamma, variant, delta, temporal)
     check_image(radiance, "radiance")
     b, ch, h, w = radiance.shape
     if ch not in (1, 3):
@@ -156,7 +168,7 @@ def tonemap_reinhard2005(
     if radiance.numel() == 0:
         return torch.empty_like(radiance, memory_format=torch.contiguous_format)
     if not (torch.is_grad_enabled() and radiance.requires_grad):
-        return _reinhard2005_fast(radiance, f_prime, m_fixed, a, c_adapt, gamma_v, variant_v, delta_v)
+        return _reinhard2005_fast(radiance, f_prime, m_fixed, a, c_adapt, gamma_v, variant_v, delta_v, temporal_v)
     dt = accum_dtype(radiance.dtype)
     x = radiance.to(dt)
     if variant_v == "opencv":
@@ -170,7 +182,7 @@ def tonemap_reinhard2005(
         x, lum = x / peak, lum / peak  # maximum luminance 1 (a division: 1 / peak overflows for tiny peaks)
         log_lum = torch.log(lum + max(delta_v, torch.finfo(dt).tiny))
     m = (torch.full((b,), m_fixed, dtype=dt, device=x.device) if m_fixed is not None
-         else reinhard2005_contrast(log_lum).to(dt)).view(b, 1, 1, 1)
+         else reinhard2005_contrast(log_lum, temporal=temporal_v).to(dt)).view(b, 1, 1, 1)
     local = lum if c_adapt == 0.0 else c_adapt * x + (1.0 - c_adapt) * lum
     if a < 1.0:
         chan_mean = x.mean(dim=(2, 3), keepdim=True)
@@ -195,7 +207,7 @@ def _per_image_aminmax(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return flat.amin(dim=1), flat.amax(dim=1)
 
 
-def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta):
+def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta, temporal):
     """:func:`tonemap_reinhard2005` without autograd: the same formulas in three passes over blocks of rows
     (normalise + luminance + key sums; the photoreceptor response + its range; the stretch + encoding), in place
     in the output, ``sigma = exp(m (log I_a - f'))`` (``pow`` with a per-image exponent is several times slower)."""
@@ -238,9 +250,7 @@ def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta):
     else:
         lo = torch.log(lmn.clamp_min(floor) if opencv else lmn + floor)
         hi = torch.log(lmx.clamp_min(floor) if opencv else lmx + floor)
-        span = hi - lo
-        k = torch.where(span > 0, (hi - logsum / (h * w)) / torch.where(span > 0, span, ones), torch.zeros_like(span))
-        m = 0.3 + 0.7 * k.clamp(0.0, 1.0).pow(1.4)
+        m = _contrast(lo, hi, logsum / (h * w), temporal)
     m_c = m.to(dt).view(b, 1, 1, 1)
     mlogf_c = (-f_prime * m).to(dt).view(b, 1, 1, 1)  # m log f = -m f'
     glob = None
@@ -309,11 +319,12 @@ class TonemapReinhard2005(HDROp):
         gamma: str | float | None = "srgb",
         variant: str = "paper",
         delta: float = 1e-6,
+        temporal: int | float | None = None,
     ) -> None:
         super().__init__()
-        _check_args(intensity, contrast, light_adapt, color_adapt, gamma, variant, delta)
+        _check_args(intensity, contrast, light_adapt, color_adapt, gamma, variant, delta, temporal)
         self._store_config(intensity=intensity, contrast=contrast, light_adapt=light_adapt, color_adapt=color_adapt,
-                           gamma=gamma, variant=variant, delta=delta)
+                           gamma=gamma, variant=variant, delta=delta, temporal=temporal)
 
     def forward(self, radiance: torch.Tensor) -> torch.Tensor:
         return tonemap_reinhard2005(radiance, **self.get_config())

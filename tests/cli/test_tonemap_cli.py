@@ -170,3 +170,40 @@ def test_tonemap_user_errors_exit_2_before_any_work(tmp_path, capsys):
     assert main(["tonemap", str(tmp_path / "b.exr"), "--out", out, "--format", "jpg", "--bits", "16"]) == 2
     assert "JPEG files are 8-bit" in capsys.readouterr().err
     assert not (tmp_path / "out" / "b.png").exists()
+
+
+def test_tonemap_sequence_reads_each_frame_once_and_holds_one_batch(tmp_path, monkeypatch):
+    """A long video is not read whole: every file is read once, and besides the batch only the frames the next
+    batch's window re-uses stay in memory."""
+    import sys
+
+    cli = sys.modules[main.__module__]
+    folder = tmp_path / "video"
+    folder.mkdir()
+    for i in range(7):
+        write_exr(folder / f"f{i}.exr", _radiance(30 + i))
+    reads: list[str] = []
+    held = []
+    real_read, real_op = cli.read_radiance, cli._tonemap_op
+
+    def counting_read(path):
+        reads.append(path.name)
+        return real_read(path)
+
+    def spying_op(*a, **k):
+        op = real_op(*a, **k)
+        forward = op.forward
+
+        def fwd(x):
+            held.append(x.shape[0])
+            return forward(x)
+
+        op.forward = fwd
+        return op
+
+    monkeypatch.setattr(cli, "read_radiance", counting_read)
+    monkeypatch.setattr(cli, "_tonemap_op", spying_op)
+    assert main(["tonemap", str(folder), "--out", str(tmp_path / "out"), "--set", "temporal=3", "--sequence",
+                 "--batch-size", "2", "--quiet"]) == 0
+    assert reads == [f"f{i}.exr" for i in range(7)]
+    assert held == [2, 4, 4, 3]  # batches of 2 plus the 2 frames before each: (0-1), (0-3), (2-5), (4-6)

@@ -562,18 +562,25 @@ def cmd_tonemap(args: argparse.Namespace) -> int:
         write_image(out_dir / statuses[i]["output"], ldr.float().cpu().clamp(0, 1), bits=args.bits)
         statuses[i]["status"] = "ok"
 
-    if args.sequence:  # one video: every frame read first (same size), batches in order
-        frames = [read_radiance(f) for f in files]
-        for f, x in zip(files, frames):
-            if x.shape != frames[0].shape:
-                raise ShapeError(f"tonemap --sequence: {f} is {tuple(x.shape)}, the first frame {files[0]} "
-                                 f"{tuple(frames[0].shape)}; the frames of a sequence must have one size")
-        for start, first, end in _progress(_sequence_chunks(len(files), args.batch_size, temporal),
-                                           -(-len(files) // args.batch_size), "frames", not args.quiet, "batch"):
+    if args.sequence:  # one video, in batches: only a batch (and the frames its window re-reads) in memory
+        frames: dict[int, torch.Tensor] = {}
+        shape = None
+        chunks = _sequence_chunks(len(files), args.batch_size, temporal)
+        for j, (start, first, end) in enumerate(_progress(chunks, len(chunks), "frames", not args.quiet, "batch")):
+            for i in range(start, end):
+                if i not in frames:
+                    frames[i] = read_radiance(files[i])
+                    shape = shape or (files[i], tuple(frames[i].shape))
+                    if tuple(frames[i].shape) != shape[1]:
+                        raise ShapeError(f"tonemap --sequence: {files[i]} is {tuple(frames[i].shape)}, the first "
+                                         f"frame {shape[0]} {shape[1]}; the frames of a sequence must have one size")
             with torch.no_grad():
-                ldr = op(torch.stack(frames[start:end]).to(device))
+                ldr = op(torch.stack([frames[i] for i in range(start, end)]).to(device))
             for i in range(first, end):
                 write(i, ldr[i - start])
+            keep = chunks[j + 1][0] if j + 1 < len(chunks) else end  # the next batch's first frame
+            for i in [k for k in frames if k < keep]:
+                del frames[i]
     else:  # independent images: a bad one is reported, the others still run
         for i, f in enumerate(_progress(files, len(files), "images", not args.quiet, "image")):
             try:

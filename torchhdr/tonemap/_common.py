@@ -9,7 +9,7 @@ import torch
 from ..color.transfer import gamma_encode, linear_to_srgb
 from ..core.errors import ConfigError
 
-__all__ = ["check_gamma", "encode_display", "row_blocks"]
+__all__ = ["check_gamma", "encode_display", "per_image_aminmax", "row_blocks"]
 
 #: values per block of rows and CPU thread (temporaries stay in cache); accelerators take whole images
 _CPU_BLOCK = 1 << 17
@@ -42,3 +42,13 @@ def row_blocks(x: torch.Tensor, values_per_row: int, block: int | None = None):
     rows = max(1, block // max(1, values_per_row))
     for r0 in range(0, h, rows):
         yield r0, min(h, r0 + rows)
+
+
+def per_image_aminmax(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-image minimum and maximum of ``x`` ``(B, ...)``, ``(B,)`` each: one full-tensor ``aminmax`` per image
+    for up to 64 images (one pass; the ``dim=`` form is several times slower on CPU), ``amin`` / ``amax`` beyond."""
+    if 0 < x.shape[0] <= 64:
+        mn, mx = zip(*(torch.aminmax(x[i]) for i in range(x.shape[0])))
+        return torch.stack(mn), torch.stack(mx)
+    flat = x.reshape(x.shape[0], -1)
+    return flat.amin(dim=1), flat.amax(dim=1)

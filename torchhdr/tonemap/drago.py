@@ -18,7 +18,7 @@ from ..core.checks import (
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
-from ._common import check_gamma, encode_display, row_blocks
+from ._common import check_gamma, encode_display, per_image_aminmax, row_blocks
 from .reinhard import check_temporal, reinhard2002_statistics, smooth_log_average
 
 __all__ = ["TonemapDrago2003", "drago2003_peak", "tonemap_drago2003"]
@@ -290,10 +290,7 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
     f64 = torch.float64
     p = math.log(bias) / math.log(0.5)
     # 1. linear min-max stretch over all channels and pixels (cv::Tonemap with gamma 1); the same scan validates
-    if 0 < b <= 64:  # one full-tensor aminmax per image: one pass (aminmax(dim=...) is ~10x slower on CPU)
-        mn, mx = (torch.stack(v) for v in zip(*(torch.aminmax(radiance[i]) for i in range(b))))
-    else:
-        mn, mx = radiance.amin(dim=(1, 2, 3)), radiance.amax(dim=(1, 2, 3))
+    mn, mx = per_image_aminmax(radiance)
     if value_checks_enabled():
         lo_v, hi_v = torch.stack([mn.min(), mx.max()]).tolist()  # NaN propagates, +-Inf shows at an end
         if not (math.isfinite(lo_v) and math.isfinite(hi_v) and lo_v >= 0.0):

@@ -18,7 +18,7 @@ from ..core.checks import check_choice, check_image, check_positive
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
-from ._common import check_gamma, encode_display, row_blocks
+from ._common import check_gamma, encode_display, per_image_aminmax, row_blocks
 from .reinhard import check_temporal, smooth_log_average
 
 __all__ = ["TonemapReinhard2005", "reinhard2005_contrast", "tonemap_reinhard2005"]
@@ -197,16 +197,6 @@ def tonemap_reinhard2005(
     return encode_display(_stretch(v).clamp(0.0, 1.0), gamma_v).to(radiance.dtype)
 
 
-def _per_image_aminmax(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-image minimum and maximum of ``x`` ``(B, ...)``: one full-tensor ``aminmax`` per image (one pass; the
-    ``dim=`` form is several times slower on CPU)."""
-    if 0 < x.shape[0] <= 64:
-        mn, mx = zip(*(torch.aminmax(x[i]) for i in range(x.shape[0])))
-        return torch.stack(mn), torch.stack(mx)
-    flat = x.reshape(x.shape[0], -1)
-    return flat.amin(dim=1), flat.amax(dim=1)
-
-
 def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta, temporal):
     """:func:`tonemap_reinhard2005` without autograd: the same formulas in three passes over blocks of rows
     (normalise + luminance + key sums; the photoreceptor response + its range; the stretch + encoding), in place
@@ -222,7 +212,7 @@ def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta, 
     # 1. the radiance normalised (opencv: min-max stretch of all channels; paper: divided by the maximum
     # luminance) into ``out``, its luminance into ``lum``, the log sums of the key
     if opencv:
-        mn, mx = (v.to(f64) for v in _per_image_aminmax(radiance))
+        mn, mx = (v.to(f64) for v in per_image_aminmax(radiance))
         span = mx - mn
         ok = span > 0
         off, den0 = torch.where(ok, mn, torch.zeros_like(mn)), torch.where(ok, span, ones)
@@ -244,7 +234,7 @@ def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta, 
             torch.mul(xb[:, 0:1], wts[0], out=lb).add_(xb[:, 1:2], alpha=wts[1]).add_(xb[:, 2:3], alpha=wts[2])
         t = lb.clamp_min(floor).log_() if opencv else lb.add(floor).log_()
         logsum += t.sum(dim=(1, 2, 3)).to(f64)
-    lmn, lmx = (v.to(f64) for v in _per_image_aminmax(lum))
+    lmn, lmx = (v.to(f64) for v in per_image_aminmax(lum))
     if m_fixed is not None:
         m = torch.full((b,), m_fixed, dtype=f64, device=dev)
     else:
@@ -275,7 +265,7 @@ def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta, 
         sigma = adapt.log_().mul_(m_c).add_(mlogf_c).exp_()  # (f I_a)^m; 0 where I_a = 0
         den = sigma.add_(xb) if sigma.shape == xb.shape else torch.add(xb, sigma)
         xb.div_(den.clamp_min_(tiny))  # 0 / tiny = 0 at black pixels
-        bmn, bmx = (v.to(f64) for v in _per_image_aminmax(xb))
+        bmn, bmx = (v.to(f64) for v in per_image_aminmax(xb))
         vmin, vmax = torch.minimum(vmin, bmn), torch.maximum(vmax, bmx)
     # 3. the min-max stretch (constant images unchanged) and the display encoding
     span = vmax - vmin

@@ -9,7 +9,12 @@ import torch
 from ..color.transfer import gamma_encode, linear_to_srgb
 from ..core.errors import ConfigError
 
-__all__ = ["check_gamma", "encode_display", "per_image_aminmax", "row_blocks"]
+__all__ = ["OPENCV_GREY", "OPENCV_LOG_FLOOR", "check_gamma", "encode_display", "per_image_aminmax", "row_blocks"]
+
+#: OpenCV's tone mappers convert their BGR image with COLOR_RGB2GRAY: the 0.299 weight lands on blue; in RGB order
+OPENCV_GREY = (0.114, 0.587, 0.299)
+#: OpenCV's ``log_``: ``log(max(x, 1e-4))``
+OPENCV_LOG_FLOOR = 1e-4
 
 #: values per block of rows and CPU thread (temporaries stay in cache); accelerators take whole images
 _CPU_BLOCK = 1 << 17

@@ -18,15 +18,19 @@ from ..core.checks import (
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
-from ._common import check_gamma, encode_display, per_image_aminmax, row_blocks
+from ._common import (
+    OPENCV_GREY,
+    OPENCV_LOG_FLOOR,
+    check_gamma,
+    encode_display,
+    per_image_aminmax,
+    row_blocks,
+)
 from .reinhard import check_temporal, reinhard2002_statistics, smooth_log_average
 
 __all__ = ["TonemapDrago2003", "drago2003_peak", "tonemap_drago2003"]
 
 VARIANTS = ("paper", "opencv")
-#: OpenCV converts its BGR image with COLOR_RGB2GRAY: the 0.299 weight lands on blue; in RGB order:
-_OPENCV_GREY = (0.114, 0.587, 0.299)
-_OPENCV_LOG_FLOOR = 1e-4  # OpenCV's log_: log(max(x, 1e-4))
 _DBL_EPS = 2.220446049250313e-16
 
 
@@ -261,9 +265,9 @@ def _drago_opencv_autograd(radiance, bias, saturation, gamma, temporal):
     rng = torch.where(stretch, mx - mn, torch.ones_like(mx))
     off = torch.where(stretch, mn, torch.zeros_like(mn))
     xo = x - off
-    grey = xo if c == 1 else sum(wt * xo[:, i : i + 1] for i, wt in enumerate(_OPENCV_GREY))  # unstretched
+    grey = xo if c == 1 else sum(wt * xo[:, i : i + 1] for i, wt in enumerate(OPENCV_GREY))  # unstretched
     k = 1.0 / rng
-    logs = torch.log(torch.maximum(grey, _OPENCV_LOG_FLOOR / k)).mean(dim=(1, 2, 3), keepdim=True)
+    logs = torch.log(torch.maximum(grey, OPENCV_LOG_FLOOR / k)).mean(dim=(1, 2, 3), keepdim=True)
     mean = smooth_log_average(torch.exp(logs + torch.log(k)).flatten(), temporal=temporal).view(b, 1, 1, 1)
     gpmax = grey.amax(dim=(1, 2, 3), keepdim=True)
     gmax = gpmax * k / mean
@@ -303,14 +307,14 @@ def _drago_opencv(radiance, ldr, bias, saturation, gamma, temporal):
     # 2. grey of the image less its minimum, g' = sum_c w_c (x_c - off) (sum w = 1), kept unstretched: the
     # stretched grey is k g'. The log-average of max(k g', 1e-4) as the mean of log(max(g', 1e-4 / k)) + log k.
     grey = torch.empty((b, 1, h, w), dtype=dt, device=dev)
-    floor_c = (_OPENCV_LOG_FLOOR / k).to(dt).view(b, 1, 1, 1)
+    floor_c = (OPENCV_LOG_FLOOR / k).to(dt).view(b, 1, 1, 1)
     logsum = torch.zeros(b, dtype=f64, device=dev)
     for r0, r1 in row_blocks(radiance, b * c * w):
         x = radiance[:, :, r0:r1].to(dt)
         g = grey[:, :, r0:r1]
         if c == 3:
-            torch.mul(x[:, 0:1], _OPENCV_GREY[0], out=g).add_(x[:, 1:2], alpha=_OPENCV_GREY[1])
-            g.add_(x[:, 2:3], alpha=_OPENCV_GREY[2]).sub_(off_c)
+            torch.mul(x[:, 0:1], OPENCV_GREY[0], out=g).add_(x[:, 1:2], alpha=OPENCV_GREY[1])
+            g.add_(x[:, 2:3], alpha=OPENCV_GREY[2]).sub_(off_c)
         else:
             torch.sub(x, off_c, out=g)
         logsum += torch.log(torch.maximum(g, floor_c)).sum(dim=(1, 2, 3)).to(f64)  # (pairwise block sums)

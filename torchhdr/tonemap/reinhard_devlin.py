@@ -13,20 +13,24 @@ import math
 
 import torch
 
-from ..color.luminance import luminance
+from ..color.luminance import LUMINANCE_WEIGHTS, luminance
 from ..core.checks import check_choice, check_image, check_positive
 from ..core.errors import ConfigError, ShapeError
 from ..core.numerics import accum_dtype
 from ..core.registry import HDROp, register_op
-from ._common import check_gamma, encode_display, per_image_aminmax, row_blocks
+from ._common import (
+    OPENCV_GREY,
+    OPENCV_LOG_FLOOR,
+    check_gamma,
+    encode_display,
+    per_image_aminmax,
+    row_blocks,
+)
 from .reinhard import check_temporal, smooth_log_average
 
 __all__ = ["TonemapReinhard2005", "reinhard2005_contrast", "tonemap_reinhard2005"]
 
 VARIANTS = ("paper", "opencv")
-#: OpenCV converts its BGR image with COLOR_RGB2GRAY: the 0.299 weight lands on blue; in RGB order:
-_OPENCV_GREY = (0.114, 0.587, 0.299)
-_OPENCV_LOG_FLOOR = 1e-4  # OpenCV's log_: log(max(x, 1e-4))
 
 
 def _check_unit(value: object, name: str) -> float:
@@ -173,8 +177,8 @@ def tonemap_reinhard2005(
     x = radiance.to(dt)
     if variant_v == "opencv":
         x = _stretch(x)
-        lum = x if ch == 1 else sum(wt * x[:, i : i + 1] for i, wt in enumerate(_OPENCV_GREY))
-        log_lum = torch.log(lum.clamp_min(_OPENCV_LOG_FLOOR))
+        lum = x if ch == 1 else sum(wt * x[:, i : i + 1] for i, wt in enumerate(OPENCV_GREY))
+        log_lum = torch.log(lum.clamp_min(OPENCV_LOG_FLOOR))
     else:
         lum = luminance(x)
         peak = lum.amax(dim=(1, 2, 3), keepdim=True)
@@ -223,14 +227,14 @@ def _reinhard2005_fast(radiance, f_prime, m_fixed, a, c, gamma, variant, delta, 
             peak = torch.maximum(peak, lb.amax(dim=(1, 2, 3)).to(f64))
         off, den0 = torch.zeros_like(peak), torch.where(peak > 0, peak, ones)
     off_c, den_c = off.to(dt).view(b, 1, 1, 1), den0.to(dt).view(b, 1, 1, 1)
-    floor = _OPENCV_LOG_FLOOR if opencv else max(delta, torch.finfo(dt).tiny)
+    floor = OPENCV_LOG_FLOOR if opencv else max(delta, torch.finfo(dt).tiny)
     logsum = torch.zeros(b, dtype=f64, device=dev)
     for r0, r1 in row_blocks(radiance, b * ch * w):
         xb = out[:, :, r0:r1]
         torch.sub(radiance[:, :, r0:r1], off_c, out=xb).div_(den_c)
         lb = lum[:, :, r0:r1]
         if ch == 3:
-            wts = _OPENCV_GREY if opencv else (0.2126, 0.7152, 0.0722)
+            wts = OPENCV_GREY if opencv else LUMINANCE_WEIGHTS["rec709"]
             torch.mul(xb[:, 0:1], wts[0], out=lb).add_(xb[:, 1:2], alpha=wts[1]).add_(xb[:, 2:3], alpha=wts[2])
         t = lb.clamp_min(floor).log_() if opencv else lb.add(floor).log_()
         logsum += t.sum(dim=(1, 2, 3)).to(f64)
